@@ -1,0 +1,102 @@
+"""Simulated cameras that see the target from a known camera pose.
+
+A simulated camera turns the true camera and target poses into what a real
+camera pipeline would give: feature points (normalized, ordered like s*), their
+depths, and a pose estimate. The analytic camera projects the 4 model points
+exactly (optional Gaussian pixel noise, seeded) and estimates the pose with
+``cv2.solvePnP`` on the 4 image points, as a real pipeline would.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from spjctl.geometry import homogeneous, inv_h
+from spjctl.target import project
+
+Array = np.ndarray
+
+
+@dataclass
+class CameraReading:
+    s: Array  # (k, 2) normalized coordinates
+    Z: Array  # (k,) depths
+    cMo: Array | None  # pose estimate
+    valid: bool = True
+    reason: str = ""
+    image: Array | None = None
+
+
+class SimCamera(Protocol):
+    def observe(self, fMc: Array, fMo: Array) -> CameraReading: ...
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    px: float
+    py: float
+    u0: float
+    v0: float
+    width: int
+    height: int
+
+    @property
+    def K(self) -> Array:
+        return np.array([[self.px, 0.0, self.u0], [0.0, self.py, self.v0], [0.0, 0.0, 1.0]])
+
+    def to_pixels(self, s: Array) -> Array:
+        return np.column_stack((self.px * s[:, 0] + self.u0, self.py * s[:, 1] + self.v0))
+
+    def to_normalized(self, uv: Array) -> Array:
+        return np.column_stack(((uv[:, 0] - self.u0) / self.px, (uv[:, 1] - self.v0) / self.py))
+
+
+def solve_pnp(points_o: Array, uv: Array, K: Array) -> Array | None:
+    """Pose cMo of a planar target from its image points (IPPE), None if it fails."""
+    ok, rvec, tvec = cv2.solvePnP(
+        points_o.astype(np.float64), uv.astype(np.float64), K, None, flags=cv2.SOLVEPNP_IPPE
+    )
+    if not ok:
+        return None
+    R, _ = cv2.Rodrigues(rvec)
+    return homogeneous(R, tvec.reshape(3))
+
+
+class AnalyticCamera:
+    """Pin-hole projection of the target's model points (ViSP's simulated camera)."""
+
+    def __init__(
+        self,
+        points_o: Array,
+        intrinsics: Intrinsics,
+        noise_px: float = 0.0,
+        pose_source: str = "pnp",
+        seed: int = 0,
+    ) -> None:
+        self.points_o = points_o
+        self.intr = intrinsics
+        self.noise_px = noise_px
+        self.pose_source = pose_source
+        self.rng = np.random.default_rng(seed)
+
+    def observe(self, fMc: Array, fMo: Array) -> CameraReading:
+        cMo_true = inv_h(fMc) @ fMo
+        s, Z = project(cMo_true, self.points_o)
+        if np.any(Z <= 0.0):
+            return CameraReading(s, Z, None, False, "point_behind_camera")
+        if self.noise_px > 0.0:
+            uv = self.intr.to_pixels(s) + self.rng.normal(0.0, self.noise_px, size=s.shape)
+            s = self.intr.to_normalized(uv)
+        if self.pose_source == "truth":
+            cMo = cMo_true
+        else:
+            cMo = solve_pnp(self.points_o, self.intr.to_pixels(s), self.intr.K)
+            if cMo is None:
+                return CameraReading(s, Z, None, False, "pose_failed")
+        # Depths of the points under the pose the pipeline believes (= truth when exact).
+        Z = (self.points_o @ cMo[2, :3]) + cMo[2, 3]
+        return CameraReading(s, Z, cMo)

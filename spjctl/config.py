@@ -1,0 +1,253 @@
+"""Run configuration: pydantic models, YAML loading and ``--set`` overrides.
+
+Every field has a default, so an empty file is the paper's headline case
+(Viper850, 180 deg pure rotation, SPJASM alpha = 1, epsilon = 45 deg, adaptive
+gain (3.0, 0.3, 10)). Unknown fields are errors. Errors are reported as one
+line naming the file and the dotted field (:class:`ConfigError`).
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class ConfigError(Exception):
+    """A config problem, formatted as ``<file>: <field>: <message>``."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class GainConfig(_Model):
+    """Constant gain ``lam`` or the adaptive gain (24) ``(lam0, lam_inf, slope0)``."""
+
+    kind: Literal["constant", "adaptive"] = "adaptive"
+    lam: float = Field(0.5, gt=0)
+    lam0: float = Field(3.0, gt=0)
+    lam_inf: float = Field(0.3, gt=0)
+    slope0: float = Field(10.0, ge=0)
+    #: Input x of (24): "feature_error" = |e|_inf (the paper's text),
+    #: "joint_command" = |J^+ e|_inf (closest to the paper's Table 1, default),
+    #: "visp" = ViSP's vpAdaptiveGain input, factor * |J^+ e|_inf (2|J_sm^+ e|_inf for ESM).
+    input: Literal["feature_error", "joint_command", "visp"] = "joint_command"
+
+
+class PartJacobianEntry(_Model):
+    """One sensitivity of the part Jacobian (20): joint (1-based) -> twist axis."""
+
+    joint: int = Field(ge=1)
+    axis: Literal["vx", "vy", "vz", "wx", "wy", "wz"] = "wz"
+    value: float = 1.0
+
+
+class TieBreakConfig(_Model):
+    """Deterministic exit from the 180 deg equilibrium of roll-first mode (see laws.spj)."""
+
+    kappa: float = Field(0.05, ge=0, description="0 disables the tie break")
+    #: Within this distance of 180 deg the sign of delta is round-off: use `direction`.
+    band_deg: float = Field(0.5, ge=0)
+    #: Camera roll direction about +z (optical axis) when delta is ambiguous.
+    direction: Literal[1, -1] = 1
+
+
+class ControllerConfig(_Model):
+    law: Literal["spjasm", "spjesm", "esm", "mjp", "mesm", "jpc_current", "jpc_desired"] = "spjasm"
+    gain: GainConfig = GainConfig()
+    #: None: alpha = 1 on the driver's roll joint (joint 6 of the Viper850, 7 of the Jaco-2).
+    part_jacobian: list[PartJacobianEntry] | None = None
+    alpha: float = Field(1.0, gt=0, description="roll sensitivity when part_jacobian is None")
+    epsilon_deg: float = Field(45.0, ge=0, le=180)
+    switching: Literal["latched", "hysteresis"] = "latched"
+    hysteresis_deg: float = Field(5.0, ge=0)
+    tie_break: TieBreakConfig = TieBreakConfig()
+
+    @model_validator(mode="after")
+    def _law_gain(self) -> ControllerConfig:
+        if self.law == "spjasm" and self.gain.kind != "adaptive":
+            raise ValueError("law spjasm needs gain.kind adaptive (use spjesm for a constant gain)")
+        if self.law == "spjesm" and self.gain.kind != "constant":
+            raise ValueError("law spjesm needs gain.kind constant (use spjasm for an adaptive gain)")
+        return self
+
+
+class ScenarioConfig(_Model):
+    """Start pose: cMo0 = Rz(roll) . T(translation) . cdMo . Ry(tilt) (SPEC section 3).
+
+    ``translation`` moves the target in the camera frame; ``tilt_deg`` turns
+    the target about its own y axis.
+    """
+
+    roll_deg: float = 180.0
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tilt_deg: float = 0.0
+
+
+class TargetConfig(_Model):
+    """Planar square target of 4 points (paper Table 4: +-0.045 m) at the desired depth."""
+
+    half_size: float = Field(0.045, gt=0)
+    desired_depth: float = Field(1.0, gt=0)
+
+
+class RobotConfig(_Model):
+    """Robot options; each driver uses what applies to it."""
+
+    joint_limits: Literal["hardware", "simulator"] = "hardware"
+    q0: list[float] | None = None
+    #: Per-joint speed limit (rad/s) for saturation; None = driver default (0.7 for the Viper850).
+    speed_limit: list[float] | float | None = None
+    saturate: bool = True
+    # Kortex connection (drivers "kortex", "kortex-fake").
+    ip: str = "192.168.1.10"
+    port: int = 10000
+    username: str = "admin"
+    password: str = "admin"
+    session_timeout_ms: int = Field(1000, gt=0)
+    connection_timeout_ms: int = Field(2000, gt=0)
+
+
+class CameraConfig(_Model):
+    kind: Literal["analytic", "rendered", "opencv"] = "analytic"
+    width: int = Field(640, gt=0)
+    height: int = Field(480, gt=0)
+    #: Intrinsics in pixels; None = driver default (ViSP's 868, 869, 320, 240 at 640x480).
+    px: float | None = None
+    py: float | None = None
+    u0: float | None = None
+    v0: float | None = None
+    noise_px: float = Field(0.0, ge=0)
+    #: Pose for switching and MESM: cv2.solvePnP on the image points, or the simulator's truth.
+    pose_source: Literal["pnp", "truth"] = "pnp"
+    # Rendered / OpenCV camera options.
+    tag_size: float = Field(0.096, gt=0)
+    min_decision_margin: float = Field(30.0, ge=0)
+    hold_frames: int = Field(5, ge=0)
+    device: str = "0"
+    calibration: str | None = None
+
+
+class LoopConfig(_Model):
+    dt: float = Field(0.04, gt=0)
+    max_iterations: int = Field(3000, gt=0)
+    #: Converged when |e|_2 < threshold (SPEC section 4). The count to the
+    #: ViSP-tutorial threshold (|e|_2 < 1e-2) is reported as well.
+    threshold: float = Field(1e-5, gt=0)
+    coarse_threshold: float = Field(1e-2, gt=0)
+    #: Diverged when |e|_2 exceeds this multiple of its initial value.
+    divergence_factor: float = Field(10.0, gt=1)
+    realtime: bool = False
+    deadline_factor: float = Field(2.0, gt=1)
+
+
+class RecordConfig(_Model):
+    enabled: bool = True
+    dir: str = "logs/runs"
+    path: str | None = None
+    flush_period_s: float = Field(1.0, gt=0)
+    image_every: int = Field(5, ge=0)
+
+
+class RunConfig(_Model):
+    driver: str = "viper850-sim"
+    seed: int = 0
+    scenario: ScenarioConfig = ScenarioConfig()
+    target: TargetConfig = TargetConfig()
+    controller: ControllerConfig = ControllerConfig()
+    robot: RobotConfig = RobotConfig()
+    camera: CameraConfig = CameraConfig()
+    loop: LoopConfig = LoopConfig()
+    record: RecordConfig = RecordConfig()
+    dry_run: bool = False
+
+
+def _fmt_loc(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(p) for p in loc if not (isinstance(p, str) and p.startswith("function-")))
+
+
+def format_validation_error(source: str, err: ValidationError) -> str:
+    """One line: ``source: field: message`` for the first error (count if more)."""
+    errs = err.errors()
+    first = errs[0]
+    loc = _fmt_loc(first["loc"]) or "(root)"
+    msg = first["msg"]
+    if "input" in first and first["type"] not in ("missing", "extra_forbidden"):
+        msg += f" (got {first['input']!r})"
+    if first["type"] == "extra_forbidden":
+        msg = "unknown field"
+    more = f" (+{len(errs) - 1} more)" if len(errs) > 1 else ""
+    return f"{source}: {loc}: {msg}{more}"
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value is YAML: 1.5, true, [0, 0, 0.1], hardware."""
+    return yaml.safe_load(text)
+
+
+def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
+    node = data
+    parts = dotted.split(".")
+    for p in parts[:-1]:
+        nxt = node.get(p)
+        if not isinstance(nxt, dict):
+            nxt = {}
+            node[p] = nxt
+        node = nxt
+    node[parts[-1]] = value
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    data = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item}: expected FIELD=VALUE")
+        key, val = item.split("=", 1)
+        set_path(data, key.strip(), parse_value(val))
+    return data
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}:{where}: invalid YAML: {getattr(exc, 'problem', exc)}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: (root): expected a mapping of fields")
+    return data
+
+
+def validate(data: dict[str, Any], source: str) -> RunConfig:
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(source, exc)) from None
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
+    """Load a YAML config (or the defaults) and apply ``--set`` overrides."""
+    data: dict[str, Any] = {}
+    source = "<defaults>"
+    if path is not None:
+        data = read_yaml(Path(path))
+        source = str(path)
+    if overrides:
+        data = apply_overrides(data, overrides)
+        source = f"{source} (with --set)"
+    return validate(data, source)
+
+
+def config_to_dict(cfg: RunConfig) -> dict[str, Any]:
+    return cfg.model_dump(mode="json")

@@ -1,0 +1,168 @@
+"""The servo task: features + law + switching state (like ViSP's vpServo).
+
+:class:`Controller` turns one observation (s, Z, pose estimate) and the
+manipulator Jacobian eJe into a joint-velocity command with one of the laws of
+:mod:`spjctl.laws`. It owns the only state of the control: the switching
+signal sigma of (25)-(26). Everything it needs is in its inputs, so replaying
+recorded inputs reproduces every command bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from spjctl import laws
+from spjctl.config import ControllerConfig, GainConfig
+from spjctl.geometry import inv_h, roll_error, twist_transform
+
+Array = np.ndarray
+
+SIGMA_FULL = 1  # J_sm (ESM) over all joints
+SIGMA_RFM = 2  # roll-first mode, J_sp
+
+
+@dataclass
+class ControlOutput:
+    qdot: Array
+    sigma: int  # 1 full law, 2 roll-first mode; 0 for laws without switching
+    lam: float
+    delta: float  # roll error (rad), nan when no pose estimate
+    err_norm: float  # |e|_2
+    err_inf: float  # |e|_inf
+    cond: float
+    rank: int
+    tie_break: bool = False
+
+    @property
+    def mode(self) -> str:
+        return {SIGMA_RFM: "rfm", SIGMA_FULL: "full"}.get(self.sigma, "law")
+
+
+def make_gain(cfg: GainConfig) -> laws.Gain:
+    """The gain of a law: a constant, or (24) with the configured input x."""
+    if cfg.kind == "constant":
+        return cfg.lam
+    lam0, lam_inf, slope0, which = cfg.lam0, cfg.lam_inf, cfg.slope0, cfg.input
+
+    def gain(e: Array, u: Array, factor: float) -> float:
+        if which == "feature_error":
+            x = float(np.max(np.abs(e)))
+        elif which == "joint_command":
+            x = float(np.max(np.abs(u)))
+        else:  # ViSP: |J1^+ e|_inf with J1 = J / factor
+            x = factor * float(np.max(np.abs(u)))
+        return laws.adaptive_gain(x, lam0, lam_inf, slope0)
+
+    return gain
+
+
+def part_jacobian_entries(cfg: ControllerConfig, roll_joint: int) -> list[tuple[int, int, float]]:
+    if cfg.part_jacobian is None:
+        return [(roll_joint, 5, cfg.alpha)]
+    return [(p.joint - 1, laws.TWIST_AXES.index(p.axis), p.value) for p in cfg.part_jacobian]
+
+
+class Controller:
+    """One servo task for a given desired feature set and camera mount."""
+
+    def __init__(
+        self,
+        cfg: ControllerConfig,
+        s_star: Array,
+        Z_star: Array,
+        cdMo: Array,
+        eMc: Array,
+        n_joints: int,
+        roll_joint: int,
+    ) -> None:
+        self.cfg = cfg
+        self.s_star = np.asarray(s_star, dtype=float)
+        self.cdMo = np.asarray(cdMo, dtype=float)
+        self.L_star = laws.interaction_matrix(self.s_star, Z_star)
+        self.cVe = twist_transform(inv_h(np.asarray(eMc, dtype=float)))
+        self.n_joints = n_joints
+        entries = part_jacobian_entries(cfg, roll_joint)
+        for joint, _, _ in entries:
+            if not 0 <= joint < n_joints:
+                raise ValueError(f"part_jacobian joint {joint + 1} outside 1..{n_joints}")
+        self.J_p = laws.part_jacobian(n_joints, entries)
+        rolls = [j for j, axis, _ in entries if axis == 5]
+        self.tie_joint = rolls[0] if rolls else -1
+        self.gain = make_gain(cfg.gain)
+        self.switching = cfg.law in ("spjasm", "spjesm")
+        self.epsilon = math.radians(cfg.epsilon_deg)
+        self.hysteresis = math.radians(cfg.hysteresis_deg)
+        self.sigma = 0
+
+    def reset(self) -> None:
+        self.sigma = 0
+
+    def _update_sigma(self, delta: float) -> int:
+        """Switching signal of (25)-(26): RFM while |delta| > epsilon."""
+        if not math.isfinite(delta):
+            return self.sigma or SIGMA_RFM  # no pose yet: start in RFM, else keep
+        if self.sigma == 0:
+            return SIGMA_RFM if abs(delta) > self.epsilon else SIGMA_FULL
+        if self.sigma == SIGMA_RFM:
+            return SIGMA_FULL if abs(delta) <= self.epsilon else SIGMA_RFM
+        if self.cfg.switching == "hysteresis" and abs(delta) > self.epsilon + self.hysteresis:
+            return SIGMA_RFM
+        return SIGMA_FULL
+
+    def _tie_dir(self, delta: float, eJe: Array) -> float:
+        """Joint direction that rolls the camera so |delta| shrinks.
+
+        The camera's own roll rate from the roll joint is w = (cVe eJe)[5, j];
+        delta grows with the camera's w_z, so the joint must turn with sign
+        -sign(delta) * sign(w). Within band_deg of 180 deg the sign of delta is
+        round-off, and the configured camera direction is used instead.
+        """
+        tb = self.cfg.tie_break
+        w = float(self.cVe[5] @ eJe[:, self.tie_joint])
+        sw = 1.0 if w >= 0.0 else -1.0
+        if not math.isfinite(delta) or math.pi - abs(delta) <= math.radians(tb.band_deg):
+            return float(tb.direction) * sw
+        return (-1.0 if delta > 0.0 else 1.0) * sw
+
+    def step(self, s: Array, Z: Array, cMo: Array | None, eJe: Array) -> ControlOutput:
+        s = np.asarray(s, dtype=float)
+        e = laws.feature_error(s, self.s_star)
+        L_s = laws.interaction_matrix(s, Z)
+        delta = roll_error(self.cdMo, cMo) if cMo is not None else math.nan
+        law = self.cfg.law
+        sigma = 0
+        if self.switching:
+            sigma = self.sigma = self._update_sigma(delta)
+        if sigma == SIGMA_RFM:
+            kappa = self.cfg.tie_break.kappa if self.tie_joint >= 0 else 0.0
+            tie_dir = self._tie_dir(delta, eJe) if kappa > 0.0 else 1.0
+            out = laws.spj(e, L_s, self.L_star, self.cVe, self.J_p, self.gain, kappa, self.tie_joint, tie_dir)
+        elif sigma == SIGMA_FULL or law == "esm":
+            out = laws.esm(e, L_s, self.L_star, self.cVe, eJe, self.gain)
+        elif law == "mjp":
+            out = laws.mjp(e, L_s, self.L_star, self.cVe, eJe, self.gain)
+        elif law == "mesm":
+            if cMo is None:
+                raise ValueError("MESM needs a pose estimate (camera gave none)")
+            T = laws.mesm_T(self.cdMo, cMo)
+            out = laws.mesm(e, L_s, self.L_star, T, self.cVe, eJe, self.gain)
+        elif law == "jpc_current":
+            out = laws.jpc_current(e, L_s, self.cVe, eJe, self.gain)
+        elif law == "jpc_desired":
+            out = laws.jpc_desired(e, self.L_star, self.cVe, eJe, self.gain)
+        else:  # pragma: no cover - the config's Literal forbids it
+            raise ValueError(f"unknown law {law}")
+        return ControlOutput(
+            qdot=out.qdot,
+            sigma=sigma,
+            lam=out.lam,
+            delta=delta,
+            err_norm=float(np.linalg.norm(e)),
+            err_inf=float(np.max(np.abs(e))),
+            cond=out.cond,
+            rank=out.rank,
+            tie_break=out.tie_break,
+        )

@@ -1,0 +1,112 @@
+"""The robot/camera driver interface and the entry-point registry.
+
+A driver is what the loop talks to, split around the control step like
+ros2_control's read()/write(): ``read()`` returns one :class:`Observation`
+(joint state + what the camera saw), ``write(q_dot)`` sends a joint-velocity
+command, ``stop()`` brings the arm to rest. The core never imports a driver:
+drivers register a factory ``(RunConfig) -> Driver`` in the entry-point group
+``spjctl.drivers`` and are found by name.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from spjctl.config import RunConfig
+
+Array = np.ndarray
+
+ENTRY_POINT_GROUP = "spjctl.drivers"
+
+
+@dataclass(frozen=True)
+class DriverInfo:
+    """Static facts about a robot + camera."""
+
+    name: str
+    n_joints: int
+    q_min: Array  # rad (-inf for a continuous joint)
+    q_max: Array  # rad
+    qdot_max: Array  # rad/s, per joint
+    eMc: Array  # 4x4 hand-eye transform (camera in end-effector frame)
+    roll_joint: int  # 0-based index of the joint that rolls the camera (part Jacobian default)
+    simulated: bool = True
+
+
+@dataclass
+class Observation:
+    """One read(): joint state and camera measurement at time t.
+
+    ``s`` are normalized image coordinates (k, 2) ordered like s*, ``Z`` their
+    depths, ``cMo`` the pose estimate used for switching and MESM (None when
+    unknown). ``valid`` False means the features must not be used; ``reason``
+    names why (e.g. "tag_not_found"). ``cMo_true`` / ``fMc_true`` are ground
+    truth a simulator can give for metrics and logs; the controller never reads
+    them.
+    """
+
+    t: float
+    q: Array
+    s: Array
+    Z: Array
+    cMo: Array | None
+    valid: bool = True
+    reason: str = ""
+    cMo_true: Array | None = None
+    fMc_true: Array | None = None
+    fMo_true: Array | None = None
+    image: Array | None = None  # grayscale frame, when the camera renders one
+
+
+@runtime_checkable
+class Driver(Protocol):
+    info: DriverInfo
+
+    def read(self) -> Observation:
+        """Joint state and camera observation now."""
+        ...
+
+    def eJe(self, q: Array) -> Array:
+        """Manipulator Jacobian (6, n) in the end-effector frame at q."""
+        ...
+
+    def write(self, qdot: Array) -> None:
+        """Send a joint-velocity command (rad/s). A simulator advances one period."""
+        ...
+
+    def stop(self) -> None:
+        """Bring the arm to rest. Must be safe to call more than once."""
+        ...
+
+    def close(self) -> None:
+        ...
+
+
+DriverFactory = Callable[["RunConfig"], Driver]
+
+
+class UnknownDriverError(LookupError):
+    pass
+
+
+def available_drivers() -> dict[str, str]:
+    """Installed drivers: name -> 'module:attr'."""
+    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def load_driver_factory(name: str) -> DriverFactory:
+    eps = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    if name not in eps:
+        known = ", ".join(sorted(eps)) or "(none installed)"
+        raise UnknownDriverError(f"unknown driver {name!r}; known drivers: {known}")
+    return eps[name].load()
+
+
+def make_driver(cfg: RunConfig) -> Driver:
+    return load_driver_factory(cfg.driver)(cfg)

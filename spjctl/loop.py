@@ -1,0 +1,147 @@
+"""The servo loop: read -> control -> write, with stop reasons and metrics.
+
+``run_loop`` is the only place that sequences a driver, the controller and a
+sink. Every exit path stops the arm (``driver.stop()``) before returning or
+raising. Outcomes are named (:data:`REASONS`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from spjctl.config import RunConfig
+from spjctl.controller import Controller
+from spjctl.driver import Driver
+from spjctl.laws import saturate
+from spjctl.metrics import Metrics, MetricsAccumulator
+from spjctl.sink import IterationRecord, NullSink, Sink
+from spjctl.target import Target
+
+REASONS = {
+    "converged": "|e|_2 fell below loop.threshold",
+    "diverged": "|e|_2 grew beyond loop.divergence_factor x its initial value",
+    "joint_limit": "the next command would cross a joint limit",
+    "point_behind_camera": "a target point has depth <= 0",
+    "nan": "a NaN or Inf in the features, depths or command",
+    "budget": "loop.max_iterations reached",
+    "lost_target": "features invalid for more than camera.hold_frames frames",
+    "interrupted": "stopped by a signal or the user",
+    "error": "an exception in the driver or the controller",
+}
+
+
+@dataclass
+class RunResult:
+    reason: str
+    detail: str
+    metrics: Metrics
+
+    @property
+    def converged(self) -> bool:
+        return self.reason == "converged"
+
+
+def build_controller(cfg: RunConfig, driver: Driver, target: Target) -> Controller:
+    info = driver.info
+    return Controller(
+        cfg.controller, target.s_star, target.Z_star, target.cdMo, info.eMc, info.n_joints, info.roll_joint
+    )
+
+
+def _finite(*arrays: np.ndarray | None) -> bool:
+    return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
+
+
+def run_loop(
+    cfg: RunConfig,
+    driver: Driver,
+    sink: Sink | None = None,
+    on_iteration: Callable[[int, float], None] | None = None,
+) -> RunResult:
+    """Run one episode until convergence or a named failure. Always stops the arm."""
+    sink = sink or NullSink()
+    target = Target(cfg)
+    ctrl = build_controller(cfg, driver, target)
+    info = driver.info
+    acc = MetricsAccumulator(target.cdMo, cfg.loop.coarse_threshold)
+    lp = cfg.loop
+    zero = np.zeros(info.n_joints)
+    err0: float | None = None
+    held = 0
+    sigma_prev = 0
+    reason, detail = "budget", f"{lp.max_iterations} iterations"
+    try:
+        for k in range(lp.max_iterations):
+            obs = driver.read()
+            acc.observe_pose(obs.cMo_true if obs.cMo_true is not None else obs.cMo)
+            if not obs.valid:
+                if obs.reason == "point_behind_camera":
+                    reason, detail = "point_behind_camera", f"at t = {obs.t:.2f} s"
+                    sink.iteration(IterationRecord(k, obs, None, None, zero))
+                    break
+                held += 1
+                sink.iteration(IterationRecord(k, obs, None, None, zero))
+                if held > cfg.camera.hold_frames:
+                    reason, detail = "lost_target", f"{obs.reason or 'invalid features'} for {held} frames"
+                    break
+                driver.write(zero)  # hold still while the camera recovers
+                continue
+            held = 0
+            if not _finite(obs.q, obs.s, obs.Z, obs.cMo):
+                reason, detail = "nan", "non-finite observation"
+                sink.iteration(IterationRecord(k, obs, None, None, zero))
+                break
+            eJe = driver.eJe(obs.q)
+            out = ctrl.step(obs.s, obs.Z, obs.cMo, eJe)
+            if out.sigma != sigma_prev:
+                sink.event(obs.t, "mode_switch", {"k": k, "from": sigma_prev, "to": out.sigma})
+                sigma_prev = out.sigma
+            if err0 is None:
+                err0 = out.err_norm
+            if out.err_norm < lp.threshold:
+                acc.step(out.sigma, out.err_norm, out.cond, zero, zero, out.tie_break)
+                sink.iteration(IterationRecord(k, obs, eJe, out, zero))
+                reason, detail = "converged", f"|e|_2 = {out.err_norm:.3g}"
+                break
+            if not _finite(out.qdot):
+                sink.iteration(IterationRecord(k, obs, eJe, out, zero))
+                reason, detail = "nan", "non-finite command"
+                break
+            applied = saturate(out.qdot, info.qdot_max) if cfg.robot.saturate else out.qdot
+            acc.step(out.sigma, out.err_norm, out.cond, out.qdot, applied, out.tie_break)
+            q_next = obs.q + applied * lp.dt
+            bad = np.flatnonzero((q_next < info.q_min) | (q_next > info.q_max))
+            if bad.size:
+                j = int(bad[0])
+                sink.iteration(IterationRecord(k, obs, eJe, out, zero))
+                reason = "joint_limit"
+                detail = f"joint {j + 1} at {math.degrees(obs.q[j]):.1f} deg"
+                break
+            if out.err_norm > lp.divergence_factor * err0:
+                sink.iteration(IterationRecord(k, obs, eJe, out, zero))
+                reason, detail = "diverged", f"|e|_2 = {out.err_norm:.3g} (initial {err0:.3g})"
+                break
+            sink.iteration(IterationRecord(k, obs, eJe, out, applied))
+            if not cfg.dry_run:
+                driver.write(applied)
+            if on_iteration is not None:
+                on_iteration(k, out.err_norm)
+    except KeyboardInterrupt:
+        reason, detail = "interrupted", "KeyboardInterrupt"
+        raise
+    except Exception as exc:
+        reason, detail = "error", f"{type(exc).__name__}: {exc}"
+        raise
+    finally:
+        driver.stop()
+        metrics = acc.finish()
+        sink.event(
+            float("nan"),
+            "end",
+            {"reason": reason, "detail": detail, "metrics": metrics.to_dict()},
+        )
+    return RunResult(reason, detail, metrics)

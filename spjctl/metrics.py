@@ -1,0 +1,100 @@
+"""Run metrics as in the paper's tables (SPEC section 4), accumulated per iteration.
+
+Definitions:
+- iterations: control steps until |e|_2 < threshold (the step that sees it counts);
+  rfm_iterations: of those, steps in roll-first mode; coarse_iterations: steps
+  until |e|_2 < coarse_threshold (ViSP tutorials' e.e < 1e-4).
+- max |q_dot_i| commanded (before saturation) and applied (sent), with the joint.
+- peak joint energy: max over time of sum_i q_dot_i^2 of the applied command.
+- max condition number of the task Jacobian in use.
+- camera retreat / advance: d(t) is the depth of the target origin along the
+  optical axis (cMo[2, 3], from the ground-truth pose when the driver has it,
+  else the estimate). The task itself moves d from d0 to d*; retreat is how far
+  d went above max(d0, d*), advance how far below min(d0, d*).
+- final pose error: translation (mm) and rotation angle (deg) of cMo vs cdMo.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from spjctl.geometry import rotation_angle
+
+Array = np.ndarray
+
+
+@dataclass
+class Metrics:
+    iterations: int = 0
+    rfm_iterations: int = 0
+    coarse_iterations: int | None = None
+    max_qdot_cmd: float = 0.0
+    max_qdot_cmd_joint: int = 0
+    max_qdot_applied: float = 0.0
+    max_qdot_applied_joint: int = 0
+    peak_energy: float = 0.0
+    max_cond: float = 0.0
+    retreat_m: float = 0.0
+    advance_m: float = 0.0
+    final_error_norm: float = math.nan
+    final_translation_mm: float = math.nan
+    final_rotation_deg: float = math.nan
+    tie_break_iterations: int = 0
+
+    def to_dict(self) -> dict[str, float | int | None]:
+        return asdict(self)
+
+
+class MetricsAccumulator:
+    def __init__(self, cdMo: Array, coarse_threshold: float) -> None:
+        self.m = Metrics()
+        self.cdMo = cdMo
+        self.coarse = coarse_threshold
+        self.d_star = float(cdMo[2, 3])
+        self.d0: float | None = None
+        self.d_min = math.inf
+        self.d_max = -math.inf
+
+    def observe_pose(self, cMo: Array | None) -> None:
+        if cMo is None:
+            return
+        d = float(cMo[2, 3])
+        if self.d0 is None:
+            self.d0 = d
+        self.d_min = min(self.d_min, d)
+        self.d_max = max(self.d_max, d)
+        t_err = np.linalg.norm(cMo[:3, 3] - self.cdMo[:3, 3])
+        r_err = rotation_angle(cMo[:3, :3] @ self.cdMo[:3, :3].T)
+        self.m.final_translation_mm = float(t_err * 1e3)
+        self.m.final_rotation_deg = math.degrees(r_err)
+
+    def step(self, sigma: int, err_norm: float, cond: float, cmd: Array, applied: Array, tie: bool) -> None:
+        m = self.m
+        m.iterations += 1
+        if sigma == 2:
+            m.rfm_iterations += 1
+        if tie:
+            m.tie_break_iterations += 1
+        if m.coarse_iterations is None and err_norm < self.coarse:
+            m.coarse_iterations = m.iterations
+        m.final_error_norm = err_norm
+        if math.isfinite(cond):
+            m.max_cond = max(m.max_cond, cond)
+        a_cmd, a_app = np.abs(cmd), np.abs(applied)
+        j = int(np.argmax(a_cmd))
+        if a_cmd[j] > m.max_qdot_cmd:
+            m.max_qdot_cmd, m.max_qdot_cmd_joint = float(a_cmd[j]), j + 1
+        j = int(np.argmax(a_app))
+        if a_app[j] > m.max_qdot_applied:
+            m.max_qdot_applied, m.max_qdot_applied_joint = float(a_app[j]), j + 1
+        m.peak_energy = max(m.peak_energy, float(applied @ applied))
+
+    def finish(self) -> Metrics:
+        if self.d0 is not None:
+            hi, lo = max(self.d0, self.d_star), min(self.d0, self.d_star)
+            self.m.retreat_m = max(0.0, self.d_max - hi)
+            self.m.advance_m = max(0.0, lo - self.d_min)
+        return self.m

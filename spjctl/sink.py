@@ -1,0 +1,38 @@
+"""What the loop writes to: a sink of iteration records and events.
+
+The loop knows nothing of MCAP; :mod:`spjctl.recording` implements this
+protocol. ``NullSink`` records nothing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from spjctl.controller import ControlOutput
+from spjctl.driver import Observation
+
+
+@dataclass
+class IterationRecord:
+    k: int
+    obs: Observation
+    eJe: np.ndarray | None
+    out: ControlOutput | None  # None when the step held (invalid features)
+    applied: np.ndarray
+
+
+class Sink(Protocol):
+    def iteration(self, rec: IterationRecord) -> None: ...
+
+    def event(self, t: float, kind: str, data: dict[str, Any]) -> None: ...
+
+
+class NullSink:
+    def iteration(self, rec: IterationRecord) -> None:
+        pass
+
+    def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
+        pass
