@@ -1,0 +1,245 @@
+"""The ``spjctl`` command line (typer).
+
+Exit codes: 0 success/converged, 1 a run ended with a named failure (or a
+replay mismatch), 2 bad input (config, file, driver), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+import yaml
+from rich.console import Console
+from rich.table import Table
+
+from spjctl.config import ConfigError, RunConfig, config_to_dict, load_config
+
+app = typer.Typer(
+    help="Switched Part Jacobian adaptive visual servoing (SPJASM): run, record, replay.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+config_app = typer.Typer(help="Inspect configs.", no_args_is_help=True)
+app.add_typer(config_app, name="config")
+
+console = Console()
+err_console = Console(stderr=True)
+
+EXIT_FAIL, EXIT_INPUT, EXIT_INTERRUPT = 1, 2, 130
+
+ConfigArg = Annotated[
+    Path | None, typer.Argument(help="YAML config (default: the paper's 180 deg SPJASM case)")
+]
+SetOpt = Annotated[
+    list[str] | None, typer.Option("--set", "-s", help="Override a field: a.b=value (YAML value)")
+]
+
+
+def fail_input(msg: str) -> typer.Exit:
+    err_console.print(f"[bold red]error:[/] {msg}", highlight=False, soft_wrap=True)
+    return typer.Exit(EXIT_INPUT)
+
+
+def resolve_config(config: Path | None, overrides: list[str] | None, extra: list[str] | None = None) -> RunConfig:
+    try:
+        return load_config(config, (overrides or []) + (extra or []))
+    except ConfigError as exc:
+        raise fail_input(str(exc)) from None
+
+
+def metrics_table(title: str, result_reason: str, detail: str, m: dict, dt: float) -> Table:
+    t = Table(title=title, show_header=True, header_style="bold")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    ok = result_reason == "converged"
+    t.add_row("outcome", f"[{'green' if ok else 'red'}]{result_reason}[/] ({detail})")
+    t.add_row("iterations (RFM)", f"{m['iterations']} ({m['rfm_iterations']})")
+    coarse = m.get("coarse_iterations")
+    t.add_row("iterations to |e|₂ < 1e-2", "-" if coarse is None else str(coarse))
+    t.add_row("time simulated", f"{m['iterations'] * dt:.2f} s")
+    t.add_row("max |q̇| commanded", f"{m['max_qdot_cmd']:.4g} rad/s (joint {m['max_qdot_cmd_joint']})")
+    t.add_row("max |q̇| applied", f"{m['max_qdot_applied']:.4g} rad/s (joint {m['max_qdot_applied_joint']})")
+    t.add_row("peak joint energy Σq̇²", f"{m['peak_energy']:.4g}")
+    t.add_row("max condition number", f"{m['max_cond']:.4g}")
+    t.add_row("camera retreat / advance", f"{m['retreat_m'] * 1e3:.3f} / {m['advance_m'] * 1e3:.3f} mm")
+    t.add_row("final |e|₂", f"{m['final_error_norm']:.3g}")
+    fe_t, fe_r = m["final_translation_mm"], m["final_rotation_deg"]
+    if fe_t is not None and not (isinstance(fe_t, float) and math.isnan(fe_t)):
+        t.add_row("final pose error", f"{fe_t:.4f} mm, {fe_r:.4f}°")
+    if m.get("tie_break_iterations"):
+        t.add_row("tie-break steps (180° equilibrium)", str(m["tie_break_iterations"]))
+    return t
+
+
+@app.command()
+def run(
+    config: ConfigArg = None,
+    set_: SetOpt = None,
+    driver: Annotated[str | None, typer.Option("--driver", "-d", help="Driver name (see `spjctl drivers`)")] = None,
+    log: Annotated[Path | None, typer.Option("--log", help="MCAP output path")] = None,
+    no_record: Annotated[bool, typer.Option("--no-record", help="Do not write an MCAP log")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Compute and log commands, never send them")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Run the servo loop on a driver and record it to MCAP."""
+    from spjctl.driver import UnknownDriverError
+    from spjctl.runner import run_episode, terminate_as_interrupt
+
+    extra = []
+    if driver:
+        extra.append(f"driver={driver}")
+    if no_record:
+        extra.append("record.enabled=false")
+    if dry_run:
+        extra.append("dry_run=true")
+    cfg = resolve_config(config, set_, extra)
+    try:
+        with terminate_as_interrupt():
+            result, path = run_episode(cfg, log)
+    except UnknownDriverError as exc:
+        raise fail_input(str(exc)) from None
+    except ConfigError as exc:
+        raise fail_input(str(exc)) from None
+    except KeyboardInterrupt as exc:
+        err_console.print(f"[yellow]interrupted ({exc or 'SIGINT'}); arm stopped, log finalized[/]")
+        raise typer.Exit(EXIT_INTERRUPT) from None
+    if not quiet:
+        title = f"{cfg.driver} · {cfg.controller.law} · roll {cfg.scenario.roll_deg:g}°"
+        console.print(metrics_table(title, result.reason, result.detail, result.metrics.to_dict(), cfg.loop.dt))
+        if path:
+            console.print(f"log: {path}")
+    if not result.converged:
+        err_console.print(f"[red]run failed: {result.reason}[/] ({result.detail})")
+        raise typer.Exit(EXIT_FAIL)
+
+
+@config_app.command("show")
+def config_show(config: ConfigArg = None, set_: SetOpt = None) -> None:
+    """Print the resolved config (defaults + file + --set) as YAML."""
+    cfg = resolve_config(config, set_)
+    typer.echo(yaml.safe_dump(config_to_dict(cfg), sort_keys=False), nl=False)
+
+
+@app.command()
+def drivers() -> None:
+    """List installed drivers (entry-point group ``spjctl.drivers``)."""
+    from spjctl.driver import available_drivers
+
+    t = Table(title="drivers")
+    t.add_column("name")
+    t.add_column("factory")
+    for name, target in sorted(available_drivers().items()):
+        t.add_row(name, target)
+    console.print(t)
+
+
+LogArg = Annotated[Path, typer.Argument(help="MCAP log")]
+
+
+def _read(path: Path, topics: set[str] | None = None):  # -> LogData
+    from spjctl.recording import LogError, read_log
+
+    try:
+        return read_log(path, topics)
+    except LogError as exc:
+        raise fail_input(str(exc)) from None
+
+
+@app.command()
+def info(log: LogArg) -> None:
+    """Summarize a log: topics, counts, duration, metrics, config."""
+    data = _read(log)
+    t = Table(title=str(log))
+    t.add_column("topic")
+    t.add_column("messages", justify="right")
+    for topic, msgs in sorted(data.messages.items()):
+        t.add_row(topic, str(len(msgs)))
+    console.print(t)
+    times = [x for ts in data.log_times.values() for x in ts]
+    if times:
+        console.print(f"duration: {(max(times) - min(times)) / 1e9:.3f} s")
+    meta = data.metadata.get("spjctl", {})
+    console.print(f"schema version: {meta.get('schema_version', '?')}  driver: {meta.get('driver', '?')}  "
+                  f"seed: {meta.get('seed', '?')}")
+    if "versions" in meta:
+        console.print(f"versions: {meta['versions']}")
+    end = data.end_event()
+    if end:
+        d = end["data"]
+        cfg_dt = 0.04
+        try:
+            cfg_dt = float(data.config["loop"]["dt"])
+        except Exception:
+            pass
+        console.print(metrics_table("recorded outcome", d["reason"], d["detail"], d["metrics"], cfg_dt))
+    try:
+        console.print(yaml.safe_dump(data.config, sort_keys=False))
+    except Exception:
+        pass
+    problems = list(data.problems)
+    v = data.check_version()
+    if v:
+        problems.append(v)
+    for p in problems:
+        err_console.print(f"[red]{p}[/]", highlight=False, soft_wrap=True)
+    if problems:
+        raise typer.Exit(EXIT_INPUT)
+
+
+@app.command()
+def recover(src: LogArg, dst: Annotated[Path, typer.Argument(help="finalized MCAP to write")]) -> None:
+    """Rewrite every complete record of a damaged or unfinished log into a finalized one."""
+    from spjctl.recording import LogError
+    from spjctl.recording import recover as do_recover
+
+    try:
+        data = do_recover(src, dst)
+    except LogError as exc:
+        raise fail_input(str(exc)) from None
+    n = sum(len(m) for m in data.messages.values())
+    for p in data.problems:
+        err_console.print(f"[yellow]{p}[/]", highlight=False, soft_wrap=True)
+    console.print(f"recovered {n} messages ({data.chunks_ok} chunks, {data.chunks_bad} damaged) -> {dst}")
+
+
+@app.command()
+def replay(
+    log: LogArg,
+    tolerance: Annotated[float, typer.Option(help="max |Δq̇| allowed (rad/s); default exact")] = 0.0,
+    resim_: Annotated[bool, typer.Option("--resim", help="re-run the closed loop and compare trajectories")] = False,
+) -> None:
+    """Recompute every recorded command from the log's own config and compare."""
+    from spjctl.config import ConfigError as CfgErr
+    from spjctl.recording import LogError
+    from spjctl.replay import replay as do_replay
+    from spjctl.replay import resim
+
+    try:
+        if resim_:
+            r = resim(log, tolerance)
+            console.print(
+                f"resim: {r.steps_resim} steps (recorded {r.steps_recorded}); outcome {r.reason_resim} "
+                f"(recorded {r.reason_recorded}); max |Δq| {r.max_q_diff:.3g} rad, "
+                f"max |Δq̇| {r.max_cmd_diff:.3g} rad/s"
+            )
+            if not r.ok:
+                where = f"first mismatch at step {r.first_mismatch}" if r.first_mismatch is not None else ""
+                err_console.print(f"[red]resim differs from the log[/] {where}")
+                raise typer.Exit(EXIT_FAIL)
+            return
+        r = do_replay(log, tolerance)
+    except (LogError, CfgErr) as exc:
+        raise fail_input(str(exc)) from None
+    console.print(f"replayed {r.steps} steps; max |Δq̇| = {r.max_diff:.3g} rad/s (tolerance {r.tolerance:g})")
+    if not r.ok:
+        err_console.print(f"[red]mismatch: first at step {r.first_mismatch}[/]")
+        raise typer.Exit(EXIT_FAIL)
+
+
+def main() -> None:  # pragma: no cover
+    sys.exit(app())

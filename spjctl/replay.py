@@ -1,0 +1,142 @@
+"""Offline replay of a recorded run (an edge of the system, like recording).
+
+Open-loop replay rebuilds the controller from the log's own config and driver
+facts (eMc, joint count, roll joint), feeds it every recorded observation (s,
+Z, pose estimate, eJe) and compares each command it computes with the recorded
+one. No driver and no simulator are needed. Closed-loop ``resim`` re-runs the
+whole episode from the recorded config and seed and compares trajectories.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import orjson
+
+from spjctl.config import RunConfig, validate
+from spjctl.controller import Controller
+from spjctl.recording import T_CMD, T_EVENT, T_OBS, LogData, LogError, read_log
+from spjctl.target import Target
+
+
+@dataclass
+class ReplayReport:
+    steps: int
+    max_diff: float
+    first_mismatch: int | None  # iteration k
+    tolerance: float
+
+    @property
+    def ok(self) -> bool:
+        return self.first_mismatch is None
+
+
+def _mat(v: list[float] | None, shape: tuple[int, ...]) -> np.ndarray | None:
+    return None if v is None else np.asarray(v, dtype=np.float64).reshape(shape)
+
+
+def log_config(data: LogData) -> RunConfig:
+    return validate(data.config, f"{data.path} (recorded config)")
+
+
+def controller_from_log(data: LogData, cfg: RunConfig) -> Controller:
+    di = data.metadata.get("driver_info")
+    if di is None:
+        raise LogError(f"{data.path}: no driver_info metadata in this log")
+    target = Target(cfg)
+    n = int(di["n_joints"])
+    eMc = np.asarray(orjson.loads(di["eMc"]), dtype=np.float64).reshape(4, 4)
+    return Controller(
+        cfg.controller, target.s_star, target.Z_star, target.cdMo, eMc, n, int(di["roll_joint"])
+    )
+
+
+def replay(path: str | Path, tolerance: float = 0.0) -> ReplayReport:
+    """Recompute every recorded command; ``tolerance`` is on max |difference| (rad/s)."""
+    data = read_log(path, {T_OBS, T_CMD})
+    problem = data.check_version()
+    if problem:
+        raise LogError(problem)
+    cfg = log_config(data)
+    ctrl = controller_from_log(data, cfg)
+    obs_msgs, cmd_msgs = data.topic(T_OBS), data.topic(T_CMD)
+    cmds = {c["k"]: c for c in cmd_msgs}
+    max_diff, first, steps = 0.0, None, 0
+    for o in obs_msgs:
+        if o.get("eJe") is None or not o.get("valid", False):
+            continue  # a held step: the controller did not run
+        c = cmds.get(o["k"])
+        if c is None:
+            break  # the log ends between the two messages of this step
+        q = np.asarray(o["q"], dtype=np.float64)
+        eJe = _mat(o["eJe"], (6, q.size))
+        s = _mat(o["s"], (-1, 2))
+        out = ctrl.step(s, np.asarray(o["Z"], dtype=np.float64), _mat(o["cMo"], (4, 4)), eJe)
+        rec = np.asarray(c["qdot_cmd"], dtype=np.float64)
+        d = float(np.max(np.abs(out.qdot - rec))) if rec.size else 0.0
+        if not np.isfinite(d):
+            d = 0.0 if np.array_equal(out.qdot, rec, equal_nan=True) else float("inf")
+        steps += 1
+        max_diff = max(max_diff, d)
+        if first is None and d > tolerance:
+            first = int(o["k"])
+    return ReplayReport(steps, max_diff, first, tolerance)
+
+
+@dataclass
+class ResimReport:
+    steps_recorded: int
+    steps_resim: int
+    max_q_diff: float
+    max_cmd_diff: float
+    first_mismatch: int | None
+    reason_recorded: str | None
+    reason_resim: str
+    tolerance: float
+
+    @property
+    def ok(self) -> bool:
+        return (
+            self.first_mismatch is None
+            and self.steps_recorded == self.steps_resim
+            and self.reason_recorded == self.reason_resim
+        )
+
+
+def resim(path: str | Path, tolerance: float = 0.0, out_path: Path | None = None) -> ResimReport:
+    """Re-run the closed loop from the log's config and seed into a new log; compare q and commands."""
+    import tempfile
+
+    from spjctl.runner import run_episode
+
+    data = read_log(path, {T_OBS, T_CMD, T_EVENT})
+    problem = data.check_version()
+    if problem:
+        raise LogError(problem)
+    cfg = log_config(data)
+    with tempfile.TemporaryDirectory() as tmp:
+        result, p = run_episode(cfg, out_path or Path(tmp) / "resim.mcap")
+        assert p is not None
+        new = read_log(p, {T_OBS, T_CMD})
+    first = None
+    max_q = max_c = 0.0
+    pairs = zip(data.topic(T_OBS), data.topic(T_CMD), new.topic(T_OBS), new.topic(T_CMD), strict=False)
+    for k, (oa, ca, ob, cb) in enumerate(pairs):
+        dq = float(np.max(np.abs(np.subtract(oa["q"], ob["q"]))))
+        dc = float(np.max(np.abs(np.subtract(ca["qdot_applied"], cb["qdot_applied"]))))
+        max_q, max_c = max(max_q, dq), max(max_c, dc)
+        if first is None and max(dq, dc) > tolerance:
+            first = k
+    end = data.end_event()
+    return ResimReport(
+        len(data.topic(T_OBS)),
+        len(new.topic(T_OBS)),
+        max_q,
+        max_c,
+        first,
+        end["data"]["reason"] if end else None,
+        result.reason,
+        tolerance,
+    )

@@ -1,0 +1,70 @@
+"""One episode end to end: driver, recorder, signals, loop, cleanup.
+
+Used by ``spjctl run`` and by batch workers. Whatever happens (convergence,
+failure, exception, Ctrl-C, SIGTERM) the arm is stopped by the loop and the
+log is finalized here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from spjctl.config import RunConfig
+from spjctl.driver import make_driver
+from spjctl.loop import RunResult, run_loop
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, delivered like Ctrl-C so every cleanup path runs."""
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """Turn SIGTERM into :class:`Terminated` for the duration (main thread only)."""
+
+    def handler(signum: int, frame: Any) -> None:
+        raise Terminated("SIGTERM")
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def default_log_path(cfg: RunConfig) -> Path:
+    if cfg.record.path:
+        return Path(cfg.record.path)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    name = f"{stamp}_{cfg.driver}_{cfg.controller.law}_{cfg.scenario.roll_deg:g}deg.mcap"
+    return Path(cfg.record.dir) / name
+
+
+def run_episode(
+    cfg: RunConfig,
+    log_path: Path | None = None,
+    on_iteration: Callable[[int, float], None] | None = None,
+) -> tuple[RunResult, Path | None]:
+    """Run one episode; record it to ``log_path`` (default: ``record.dir``) when enabled."""
+    from spjctl.recording import McapRecorder
+
+    driver = make_driver(cfg)
+    path = None
+    try:
+        if not cfg.record.enabled:
+            return run_loop(cfg, driver, None, on_iteration), None
+        path = log_path or default_log_path(cfg)
+        with McapRecorder(path, cfg, driver.info) as rec:
+            result = run_loop(cfg, driver, rec, on_iteration)
+        return result, path
+    finally:
+        driver.close()
