@@ -3,8 +3,9 @@
 A simulated camera turns the true camera and target poses into what a real
 camera pipeline would give: feature points (normalized, ordered like s*), their
 depths, and a pose estimate. The analytic camera projects the 4 model points
-exactly (optional Gaussian pixel noise, seeded) and estimates the pose with
-``cv2.solvePnP`` on the 4 image points, as a real pipeline would.
+exactly (optional Gaussian pixel noise, seeded), gives the true depths (as
+ViSP's simulation does) and estimates the pose with ``cv2.solvePnP`` on the 4
+image points, as a real pipeline would.
 """
 
 from __future__ import annotations
@@ -55,15 +56,20 @@ class Intrinsics:
         return np.column_stack(((uv[:, 0] - self.u0) / self.px, (uv[:, 1] - self.v0) / self.py))
 
 
-def solve_pnp(points_o: Array, uv: Array, K: Array) -> Array | None:
-    """Pose cMo of a planar target from its image points (IPPE), None if it fails."""
-    ok, rvec, tvec = cv2.solvePnP(
-        points_o.astype(np.float64), uv.astype(np.float64), K, None, flags=cv2.SOLVEPNP_IPPE
-    )
-    if not ok:
-        return None
-    R, _ = cv2.Rodrigues(rvec)
-    return homogeneous(R, tvec.reshape(3))
+def solve_pnp(points_o: Array, uv: Array, K: Array, dist: Array | None = None) -> Array | None:
+    """Pose cMo of a planar target from its image points, None if it fails.
+
+    IPPE is the fast planar solver, but it returns NaN for rotations within
+    ~1e-7 rad of 180 deg (its rotation-vector conversion is singular there,
+    measured), exactly where spjctl starts; SQPnP, 2x slower, takes over then.
+    """
+    obj, img = points_o.astype(np.float64), uv.astype(np.float64)
+    for flag in (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
+        ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flag)
+        if ok and np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec)):
+            R, _ = cv2.Rodrigues(rvec)
+            return homogeneous(R, tvec.reshape(3))
+    return None
 
 
 class AnalyticCamera:
@@ -97,6 +103,6 @@ class AnalyticCamera:
             cMo = solve_pnp(self.points_o, self.intr.to_pixels(s), self.intr.K)
             if cMo is None:
                 return CameraReading(s, Z, None, False, "pose_failed")
-        # Depths of the points under the pose the pipeline believes (= truth when exact).
-        Z = (self.points_o @ cMo[2, :3]) + cMo[2, 3]
+        # Depths are the true ones, as in ViSP's simulated features; the pose
+        # estimate serves switching (delta) and MESM's T.
         return CameraReading(s, Z, cMo)

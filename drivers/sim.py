@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
 
+from drivers._pybullet import pb
 from drivers.cameras import AnalyticCamera, Intrinsics, SimCamera
 from spjctl.config import RunConfig
 from spjctl.driver import DriverInfo, Observation
@@ -23,6 +23,7 @@ from spjctl.kinematics import DHChain
 from spjctl.target import Target
 
 Array = np.ndarray
+
 
 
 @dataclass(frozen=True)

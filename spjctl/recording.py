@@ -201,7 +201,7 @@ class McapRecorder:
     def __init__(self, path: str | Path, cfg: RunConfig, info: DriverInfo) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._f = open(self.path, "wb")
         self._w = Writer(self._f, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
         self._w.start(profile="", library=f"spjctl {__version__}")
         self.law = cfg.controller.law
@@ -399,7 +399,7 @@ def read_log(path: str | Path, topics: set[str] | None = None) -> LogData:
     """
     p = Path(path)
     try:
-        f = open(p, "rb")  # noqa: SIM115
+        f = open(p, "rb")
     except OSError as exc:
         raise LogError(f"{p}: cannot open: {exc.strerror}") from None
     with f:
