@@ -256,9 +256,9 @@ class McapRecorder:
                 {
                     "k": rec.k,
                     "t": t,
-                    "q": obs.q,
+                    "q": _flat(obs.q),
                     "s": _flat(obs.s),
-                    "Z": obs.Z,
+                    "Z": _flat(obs.Z),
                     "cMo": _flat(obs.cMo),
                     "valid": obs.valid,
                     "reason": obs.reason,
@@ -288,7 +288,7 @@ class McapRecorder:
             }
             cmd = out.qdot
         self._add(T_CTRL, t, _dumps(ctrl))
-        self._add(T_CMD, t, _dumps({"k": rec.k, "t": t, "qdot_cmd": cmd, "qdot_applied": rec.applied}))
+        self._add(T_CMD, t, _dumps({"k": rec.k, "t": t, "qdot_cmd": _flat(cmd), "qdot_applied": _flat(rec.applied)}))
         if obs.fMc_true is not None and obs.fMo_true is not None:
             tfs = [_tf(t, "world", "camera", obs.fMc_true), _tf(t, "world", "target", obs.fMo_true)]
             self._add(T_TF, t, _dumps({"transforms": tfs}))

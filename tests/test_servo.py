@@ -1,0 +1,77 @@
+"""Closed-loop runs on the simulated Viper850 (real PyBullet, analytic camera)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from spjctl.config import load_config
+from spjctl.driver import make_driver
+from spjctl.loop import RunResult, run_loop
+
+CONFIGS = Path(__file__).parent.parent / "configs"
+
+
+def run(config: str | None, *sets: str) -> RunResult:
+    cfg = load_config(CONFIGS / config if config else None, list(sets))
+    d = make_driver(cfg)
+    try:
+        return run_loop(cfg, d)
+    finally:
+        d.close()
+
+
+def test_default_180_converges_rfm_first_without_retreat() -> None:
+    r = run("default.yaml")
+    m = r.metrics
+    assert r.reason == "converged"
+    assert 0 < m.rfm_iterations < m.iterations
+    assert m.max_qdot_applied <= 0.7 + 1e-12
+    assert m.retreat_m < 1e-3
+    assert m.final_translation_mm < 1.0 and m.final_rotation_deg < 0.1
+    assert m.tie_break_iterations > 0  # the equilibrium was left by design
+
+
+def test_rfm_comes_first(tmp_path: Path) -> None:
+    from spjctl.recording import T_CTRL, read_log
+    from spjctl.runner import run_episode
+
+    cfg = load_config(CONFIGS / "default.yaml")
+    res, p = run_episode(cfg, tmp_path / "r.mcap")
+    sig = [m["sigma"] for m in read_log(p).topic(T_CTRL)]
+    n_rfm = res.metrics.rfm_iterations
+    assert sig[:n_rfm] == [2] * n_rfm and set(sig[n_rfm:]) == {1}
+
+
+def test_exact_180_lasts_no_longer_in_rfm_than_179() -> None:
+    r180 = run("default.yaml")
+    r179 = run("default.yaml", "scenario.roll_deg=179")
+    assert r180.converged and r179.converged
+    assert r180.metrics.rfm_iterations <= r179.metrics.rfm_iterations
+
+
+def test_without_tie_break_180_is_stuck() -> None:
+    r = run("default.yaml", "controller.tie_break.kappa=0", "loop.max_iterations=300")
+    assert r.reason == "budget"
+    assert r.metrics.max_qdot_cmd < 1e-9
+
+
+@pytest.mark.parametrize("deg", [90, 140, 165, 175, 179, 180])
+def test_spjasm_converges_without_retreat(deg: int) -> None:
+    r = run("viper850_spjasm.yaml", f"scenario.roll_deg={deg}")
+    assert r.converged, r.detail
+    assert r.metrics.retreat_m < 1e-3
+    assert r.metrics.max_qdot_applied <= 0.7 + 1e-12
+
+
+@pytest.mark.parametrize(("deg", "floor"), [(175, 20.0), (179, 100.0)])
+def test_unsaturated_esm_blows_up(deg: int, floor: float) -> None:
+    r = run("viper850_esm_unsaturated.yaml", f"scenario.roll_deg={deg}")
+    assert (not r.converged) or r.metrics.max_qdot_cmd > floor
+
+
+def test_joint_limit_is_a_named_failure() -> None:
+    # The ViSP simulator's joint 6 stops at +-184 deg: a start at 180 deg rolled the other way can't turn.
+    r = run("default.yaml", "robot.joint_limits=simulator", "robot.q0=[0, -1.5708, 3.1416, 0, 1.5708, 3.2]")
+    assert r.reason == "joint_limit"
