@@ -75,7 +75,7 @@ def _viper_q0():
 
 @pytest.mark.parametrize("deg", [90, 140, 179, 180])
 def test_J_sp_in_roll_first_mode_has_condition_number_one(deg: float) -> None:
-    eJe, cVe = _viper_q0()
+    _eJe, cVe = _viper_q0()
     s, Z, _ = rotated(math.radians(deg))
     L, L_star = laws.interaction_matrix(s, Z), laws.interaction_matrix(S_STAR, Z_STAR)
     J_p = laws.part_jacobian(6, [(5, 5, 1.0)])
@@ -90,7 +90,7 @@ def test_J_sp_in_roll_first_mode_has_condition_number_one(deg: float) -> None:
 
 def test_joint_speed_is_inversely_proportional_to_alpha() -> None:
     # J_sp is linear in alpha, so J_sp^+ e scales as 1/alpha (Table 2: v alpha ~ const).
-    eJe, cVe = _viper_q0()
+    _eJe, cVe = _viper_q0()
     s, Z, _ = rotated(math.radians(165))
     e = laws.feature_error(s, S_STAR)
     L, L_star = laws.interaction_matrix(s, Z), laws.interaction_matrix(S_STAR, Z_STAR)
@@ -102,7 +102,7 @@ def test_joint_speed_is_inversely_proportional_to_alpha() -> None:
 
 def test_mesm_equals_esm_when_T_is_identity() -> None:
     eJe, cVe = _viper_q0()
-    s, Z, cMo = rotated(math.radians(60))
+    s, Z, _cMo = rotated(math.radians(60))
     e = laws.feature_error(s, S_STAR)
     L, L_star = laws.interaction_matrix(s, Z), laws.interaction_matrix(S_STAR, Z_STAR)
     a = laws.esm(e, L, L_star, cVe, eJe, 0.5)
@@ -211,7 +211,7 @@ def test_tie_break_leaves_180_deterministically_in_configured_direction() -> Non
 
 
 def test_tie_break_inactive_away_from_the_equilibrium() -> None:
-    eJe, cVe = _viper_q0()
+    eJe, _cVe = _viper_q0()
     s, Z, cMo = rotated(math.radians(120))
     on = _controller(law="spjasm").step(s, Z, cMo, eJe)
     off = _controller(law="spjasm", tie_break={"kappa": 0.0}).step(s, Z, cMo, eJe)
