@@ -241,5 +241,29 @@ def replay(
         raise typer.Exit(EXIT_FAIL)
 
 
+@app.command()
+def golden(
+    rerecord: Annotated[bool, typer.Option("--rerecord", help="re-record every golden log (intended change)")] = False,
+) -> None:
+    """Replay the golden logs in logs/golden/ (or re-record them deliberately)."""
+    from spjctl import golden as g
+
+    t = Table(title="golden logs")
+    for col in ("name", "steps" if not rerecord else "outcome", "max |Δq̇|", "status"):
+        t.add_column(col)
+    failed = False
+    for item in g.goldens():
+        if rerecord:
+            t.add_row(item.name, g.rerecord(item), "", f"wrote {item.log.name}")
+            continue
+        r = g.check(item)
+        failed |= not r.ok
+        status = "[green]ok[/]" if r.ok else f"[red]mismatch at step {r.first_mismatch}[/]"
+        t.add_row(item.name, str(r.steps), f"{r.max_diff:.3g}", status)
+    console.print(t)
+    if failed:
+        raise typer.Exit(EXIT_FAIL)
+
+
 def main() -> None:  # pragma: no cover
     sys.exit(app())

@@ -26,8 +26,7 @@ from typing import Any
 
 import numpy as np
 import orjson
-from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
+from mcap.records import Channel, Chunk, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -408,6 +407,7 @@ def read_log(path: str | Path, topics: set[str] | None = None) -> LogData:
         f.seek(0)
         data = LogData(p)
         channels: dict[int, str] = {}
+        raw: list[Message] = []  # decoded at the end: a channel may be defined only in the summary
         reader = StreamReader(f, emit_chunks=True, record_size_limit=1 << 30)
         records = reader.records
         while True:
@@ -415,10 +415,9 @@ def read_log(path: str | Path, topics: set[str] | None = None) -> LogData:
                 rec = next(records)
             except StopIteration:
                 break
-            except (McapError, EOFError, ValueError, OSError, Exception) as exc:  # truncated tail
-                pos = f.tell()
+            except Exception as exc:  # truncated tail: EndOfFile, struct.error, length limits, ...
                 data.problems.append(
-                    f"{p}: file ends inside a record near byte {pos} ({type(exc).__name__}); "
+                    f"{p}: file ends inside a record near byte {f.tell()} ({type(exc).__name__}); "
                     f"kept {data.chunks_ok} complete chunk(s)"
                 )
                 break
@@ -434,34 +433,44 @@ def read_log(path: str | Path, topics: set[str] | None = None) -> LogData:
                     continue
                 data.chunks_ok += 1
                 for r in inner:
-                    _take(r, data, channels, topics)
+                    _take(r, data, channels, raw)
             elif isinstance(rec, Footer):
                 data.complete = True
             else:
-                _take(rec, data, channels, topics)
+                _take(rec, data, channels, raw)
         if not data.complete and not data.problems:
             data.problems.append(f"{p}: file was not finalized (no footer)")
+    _decode(raw, data, channels, topics)
     return data
 
 
-def _take(r: Any, data: LogData, channels: dict[int, str], topics: set[str] | None) -> None:
+def _take(r: Any, data: LogData, channels: dict[int, str], raw: list[Message]) -> None:
     if isinstance(r, Channel):
         channels[r.id] = r.topic
     elif isinstance(r, Message):
+        raw.append(r)
+    elif isinstance(r, Metadata):
+        data.metadata[r.name] = dict(r.metadata)
+
+
+def _decode(raw: list[Message], data: LogData, channels: dict[int, str], topics: set[str] | None) -> None:
+    orphans = 0
+    for r in raw:
         topic = channels.get(r.channel_id)
-        if topic is None or (topics is not None and topic not in topics):
-            return
+        if topic is None:
+            orphans += 1
+            continue
+        if topics is not None and topic not in topics:
+            continue
         try:
             msg = orjson.loads(r.data)
         except orjson.JSONDecodeError:
             data.problems.append(f"{data.path}: undecodable message on {topic} at {r.log_time} ns")
-            return
+            continue
         data.messages.setdefault(topic, []).append(msg)
         data.log_times.setdefault(topic, []).append(r.log_time)
-    elif isinstance(r, Metadata):
-        data.metadata[r.name] = dict(r.metadata)
-    elif isinstance(r, Schema | DataEnd):
-        pass
+    if orphans:
+        data.problems.append(f"{data.path}: {orphans} message(s) on channels whose definition was lost")
 
 
 def recover(src: str | Path, dst: str | Path) -> LogData:
