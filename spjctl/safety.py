@@ -1,0 +1,320 @@
+"""The safety supervisor between the controller and every driver.
+
+A joint-velocity command keeps a real arm (Kinova Kortex) moving until it is
+stopped, so the loop never talks to a driver's ``write``/``stop`` directly:
+:class:`Supervisor` does, and guarantees
+
+* every command is finite and within the per-joint speed limit (the whole
+  vector is scaled, direction kept, like :func:`spjctl.laws.saturate`), its
+  change from the previous command is within the per-joint acceleration limit
+  (the change is scaled as a whole), and it does not drive a joint into the
+  margin before its position limit;
+* the observation it answers is finite with every depth Z > 0;
+* a moving arm is never left with a command older than the deadline
+  ``loop.deadline_factor x loop.dt`` (checked at every iteration and before
+  every command; in real time a watchdog thread also sends the stop while the
+  loop is stuck inside a call);
+* the stop command is sent exactly once when the run ends, whatever ended it
+  (convergence, a named failure, an exception, Ctrl-C, SIGTERM), while
+  SIGINT/SIGTERM are deferred, and it is recorded as a ``safety_stop`` event
+  (topic ``/spjctl/events``) with its reason;
+* ``dry_run``: commands are computed, limited and logged, never sent (the
+  final stop still is: it can only make the arm safer).
+
+Violations raise :class:`SafetyStop` with a named reason; the loop turns it
+into the run's outcome. Drivers raise subclasses of it for robot-side
+failures (fault, emergency stop, lost connection, ...).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import threading
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from spjctl.rate import Clock, MonotonicClock, RateKeeper, TimingStats
+
+if TYPE_CHECKING:
+    from spjctl.config import RunConfig
+    from spjctl.driver import Driver, Observation
+    from spjctl.sink import Sink
+
+Array = np.ndarray
+
+#: Stop reasons the supervisor and robot drivers add to :data:`spjctl.loop.REASONS`.
+SAFETY_REASONS = {
+    "deadline": "a moving arm's command became older than loop.deadline_factor x loop.dt",
+    "robot_fault": "the robot reported a fault",
+    "emergency_stop": "the robot is in emergency stop",
+    "speed_rejected": "the robot refused a speed above its limit",
+    "wrong_servoing_mode": "the robot is not in the servoing mode the driver needs",
+    "timeout": "a robot call timed out",
+    "connection_lost": "the connection to the robot was lost",
+    "actuator_count_mismatch": "the robot's joint count differs from the kinematic model's",
+    "robot_error": "the robot refused a command (other server error)",
+}
+
+
+class SafetyStop(Exception):  # noqa: N818 - a stop, not an error
+    """Ends a run with a named ``reason`` (the arm is then stopped by the supervisor)."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+def _per_joint(value: float | list[float] | None, n: int, what: str) -> Array | None:
+    if value is None:
+        return None
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,) or not np.all(a > 0):
+        raise ValueError(f"{what}: needs one positive value or {n} of them")
+    return a
+
+
+@contextlib.contextmanager
+def deferred_signals() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM while the arm is being stopped; deliver them afterwards.
+
+    Blocking with ``pthread_sigmask`` is not enough in Python: the C handler may
+    run on any thread (OpenCV's workers) and Python then raises in the main
+    thread anyway. Swapping the Python handlers is reliable (main thread only).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    signums = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.getsignal(s) for s in signums}
+    for s in signums:
+        signal.signal(s, lambda signum, frame: pending.append(signum))
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
+        if pending:
+            signal.raise_signal(pending[0])  # now handled as usual (KeyboardInterrupt, Terminated)
+
+
+class Supervisor:
+    """Guards one run of one driver; see the module docstring."""
+
+    def __init__(self, cfg: RunConfig, driver: Driver, sink: Sink) -> None:
+        info = driver.info
+        self.driver = driver
+        self.sink = sink
+        self.n = info.n_joints
+        self.dt = cfg.loop.dt
+        self.dry_run = cfg.dry_run
+        sc = cfg.safety
+        # A simulated arm run unsaturated on purpose (ESM studies) is not limited here;
+        # a real arm (or its fake) always is.
+        self.vmax: Array | None = (
+            np.asarray(info.qdot_max, dtype=np.float64) if (cfg.robot.saturate or not info.simulated) else None
+        )
+        self.amax = _per_joint(sc.accel_limit, self.n, "safety.accel_limit")
+        margin_deg = sc.position_margin_deg
+        if margin_deg is None:
+            margin_deg = 0.0 if info.simulated else 5.0
+        self.margin = math.radians(margin_deg)
+        self.lo = np.asarray(info.q_min, dtype=np.float64) + self.margin
+        self.hi = np.asarray(info.q_max, dtype=np.float64) - self.margin
+        # The driver's clock (a fake on simulated time, a real arm on real time) or,
+        # for a simulator asked to run in real time, the wall clock.
+        clock: Clock | None = getattr(driver, "clock", None)
+        if clock is None and cfg.loop.realtime:
+            clock = MonotonicClock()
+        self.clock = clock
+        self.deadline = cfg.loop.deadline_factor * self.dt
+        self.rate = RateKeeper(clock, self.dt, self.deadline) if clock is not None else None
+        self.prev = np.zeros(self.n)  # last command sent (or, dry run, that would have been)
+        self.commands_sent = 0
+        self.scaled_speed = 0  # commands scaled by the speed limit
+        self.scaled_accel = 0  # commands scaled by the acceleration limit
+        self._lock = threading.Lock()
+        self._moving = False  # the last command sent was non-zero
+        self._last_send = 0.0
+        self._in_flight = False
+        self._trip: tuple[str, str] | None = None  # set by the watchdog
+        self._stop_sent = False
+        self._stop_result: dict[str, Any] = {}
+        self._finished = False
+        self._halt = threading.Event()
+        self._watchdog: threading.Thread | None = None
+        if clock is not None and getattr(clock, "realtime", False) and sc.watchdog:
+            self._watchdog = threading.Thread(target=self._watch, name="spjctl-watchdog", daemon=True)
+            self._watchdog.start()
+
+    # -- per iteration ------------------------------------------------------
+    def begin(self, k: int) -> None:
+        """Top of iteration k: keep the rate, then check the deadline."""
+        if self.rate is not None:
+            self.rate.tick()
+        self._check(f"at the start of iteration {k}")
+
+    def limit(self, qdot: Array, obs: Observation) -> Array:
+        """The command as it will be sent: checked and limited (raises SafetyStop)."""
+        qdot = np.asarray(qdot, dtype=np.float64)
+        if not (np.all(np.isfinite(qdot)) and np.all(np.isfinite(obs.q))):
+            raise SafetyStop("nan", "non-finite command or joint position")
+        if obs.Z is not None and np.any(np.asarray(obs.Z) <= 0.0):
+            raise SafetyStop("point_behind_camera", f"depth {float(np.min(obs.Z)):.3g} m <= 0")
+        if self.vmax is not None:
+            ratio = float(np.max(np.abs(qdot) / self.vmax))
+            # Above round-off only: saturate()'s output may exceed by an ulp, and
+            # leaving it bit-identical keeps recorded simulations reproducible.
+            # (Drivers that must never exceed on the wire clip there.)
+            if ratio > 1.0 + 1e-9:
+                self.scaled_speed += 1
+                qdot = qdot / ratio
+        if self.amax is not None:
+            dq = qdot - self.prev
+            ratio = float(np.max(np.abs(dq) / (self.amax * self.dt)))
+            if ratio > 1.0:
+                # A convex combination of two in-limit vectors: the speed limit still holds.
+                self.scaled_accel += 1
+                qdot = self.prev + dq / ratio
+        q_next = obs.q + qdot * self.dt
+        bad = np.flatnonzero(((q_next < self.lo) & (qdot < 0)) | ((q_next > self.hi) & (qdot > 0)))
+        if bad.size:
+            j = int(bad[0])
+            lim = self.lo[j] if qdot[j] < 0 else self.hi[j]
+            raise SafetyStop(
+                "joint_limit",
+                f"joint {j + 1} at {math.degrees(obs.q[j]):.2f} deg would enter the "
+                f"{math.degrees(self.margin):g} deg margin of its limit "
+                f"({math.degrees(lim + (self.margin if qdot[j] < 0 else -self.margin)):.1f} deg)",
+            )
+        return qdot
+
+    def send(self, qdot: Array) -> None:
+        """Send a command that went through :meth:`limit` (or a zero hold)."""
+        qdot = np.asarray(qdot, dtype=np.float64)
+        self._check("before sending a command")
+        if self.dry_run:
+            self.prev = qdot
+            return
+        with self._lock:
+            if self._trip is not None or self._stop_sent:
+                raise SafetyStop(*(self._trip or ("deadline", "the arm was already stopped")))
+            self._in_flight = True
+        try:
+            self.driver.write(qdot)
+        finally:
+            with self._lock:
+                self._in_flight = False
+                tripped = self._trip is not None
+                if not tripped:
+                    self._moving = bool(np.any(qdot != 0.0))
+                    self._last_send = self._now()
+        if tripped:
+            # The watchdog stopped the arm while this command was on its way: it may
+            # have arrived after that stop, so stop again (the only second Stop()).
+            self._send_stop("loop (a command was in flight during the watchdog stop)", force=True)
+            raise SafetyStop(*self._trip)  # type: ignore[misc]
+        self.prev = qdot
+        self.commands_sent += 1
+
+    # -- the end -----------------------------------------------------------------
+    @contextlib.contextmanager
+    def stopping(self, reason: str, detail: str) -> Iterator[None]:
+        """Stop the arm (exactly once) and record why; signals wait until the block ends."""
+        with deferred_signals():
+            self.stop(reason, detail)
+            yield
+
+    def stop(self, reason: str, detail: str) -> None:
+        if self._finished:
+            return
+        self._finished = True
+        self._halt.set()
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=1.0)
+        self._send_stop("loop")
+        data: dict[str, Any] = {
+            "reason": reason,
+            "detail": detail,
+            **self._stop_result,
+            "dry_run": self.dry_run,
+            "commands_sent": self.commands_sent,
+            "speed_scaled": self.scaled_speed,
+            "accel_scaled": self.scaled_accel,
+        }
+        if self._trip is not None:
+            data["trigger"] = {"reason": self._trip[0], "detail": self._trip[1]}
+        self.sink.event(float("nan"), "safety_stop", data)
+        timing = self.timing()
+        if timing is not None:
+            self.sink.event(float("nan"), "timing", timing.to_dict())
+
+    def timing(self) -> TimingStats | None:
+        return self.rate.stats() if self.rate is not None else None
+
+    @property
+    def stop_sent(self) -> bool:
+        return self._stop_sent
+
+    # -- internals -----------------------------------------------------------------
+    def _now(self) -> float:
+        return self.clock.now() if self.clock is not None else 0.0
+
+    def _age(self) -> float | None:
+        """Age of the command in effect when the arm is moving, else None."""
+        if self.clock is None or not self._moving:
+            return None
+        return self.clock.now() - self._last_send
+
+    def _check(self, where: str) -> None:
+        with self._lock:
+            if self._trip is not None:
+                raise SafetyStop(*self._trip)
+            age = self._age()
+        if age is not None and age > self.deadline:
+            raise SafetyStop(
+                "deadline",
+                f"{where}: the arm ran {age * 1e3:.1f} ms on one command, deadline "
+                f"{self.deadline * 1e3:.1f} ms (loop.deadline_factor x loop.dt)",
+            )
+
+    def _watch(self) -> None:
+        """Real time only: stop a moving arm when the loop is stuck past the deadline."""
+        poll = min(self.dt / 4.0, 0.01)
+        while not self._halt.wait(poll):
+            with self._lock:
+                if self._stop_sent:
+                    return
+                age = self._age()
+                if age is None or age <= self.deadline:
+                    continue
+                self._trip = (
+                    "deadline",
+                    f"watchdog: the loop sent no command for {age * 1e3:.1f} ms while the arm moved "
+                    f"(deadline {self.deadline * 1e3:.1f} ms)",
+                )
+            self._send_stop("watchdog")
+            return
+
+    def _send_stop(self, by: str, force: bool = False) -> None:
+        with self._lock:
+            if self._stop_sent and not force:
+                return
+            self._stop_sent = True
+            self._moving = False
+        result: dict[str, Any] = {"stop_sent_by": by, "stop_delivered": True}
+        try:
+            self.driver.stop()
+        except Exception as exc:  # the arm may still move: say so, loudly, in the log
+            result["stop_delivered"] = False
+            result["stop_error"] = f"{type(exc).__name__}: {exc}"
+        if force:
+            result["stops"] = 2
+        self._stop_result.update(result)
