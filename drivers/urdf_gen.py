@@ -138,9 +138,9 @@ def dh_to_urdf(
 
 
 def generate_all() -> dict[str, str]:
-    from drivers import viper850
+    from drivers import jaco2, viper850
 
-    return {"viper850.urdf": viper850.urdf_text()}
+    return {"viper850.urdf": viper850.urdf_text(), "jaco2.urdf": jaco2.urdf_text()}
 
 
 def main() -> None:
