@@ -265,5 +265,33 @@ def golden(
         raise typer.Exit(EXIT_FAIL)
 
 
+@app.command()
+def batch(
+    experiment: Annotated[Path, typer.Argument(help="experiment YAML (configs/experiments/table*.yaml)")],
+    workers: Annotated[int | None, typer.Option("--workers", "-j", help="processes (default: all cores)")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="skip episodes already in results.csv")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="list the episodes and exit")] = False,
+    plots: Annotated[str | None, typer.Option("--plots", help="all | none | ID,ID (default: the file's)")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="results folder (default out/<name>/)")] = None,
+    set_: SetOpt = None,
+) -> None:
+    """Run an experiment (base config x grid x variants) in parallel; write results.csv/.md, logs, plots."""
+    from spjctl.batch import batch_command
+
+    batch_command(experiment, workers, resume, dry_run, plots, out, set_ or [])
+
+
+@app.command()
+def plot(
+    logs: Annotated[list[Path], typer.Argument(help="one log: Fig. 5-like panel; several: overlay")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="PNG path (default: beside the first log)")] = None,
+    label: Annotated[list[str] | None, typer.Option("--label", "-l", help="legend label per log")] = None,
+) -> None:
+    """Plot recorded runs to PNG (matplotlib, Agg)."""
+    from spjctl.plot import plot_command
+
+    plot_command(logs, out, label)
+
+
 def main() -> None:  # pragma: no cover
     sys.exit(app())
