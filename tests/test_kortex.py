@@ -1,0 +1,231 @@
+"""The Kortex adapter against the fake: wire format, unwrapping, robot-side failures, bad input."""
+
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from kortex_helpers import DEG, assert_stopped_once, fake_cfg, journal, run_fake, wire_deg
+
+from drivers import jaco2
+from drivers.kortex import (
+    KortexApi,
+    KortexArm,
+    load_kortex_api,
+    make_kortex_fake,
+    map_server_error,
+    to_wire_deg,
+    unwrap_start,
+)
+from drivers.kortex_fake import KServerException
+from spjctl.config import ConfigError, load_config
+from spjctl.recording import T_CMD
+
+ROOT = Path(__file__).parent.parent
+
+
+def spjctl(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "spjctl", *args], capture_output=True, text=True, cwd=ROOT, timeout=120
+    )
+
+
+def one_line(stderr: str) -> str:
+    lines = [ln for ln in stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+# -- the wire --------------------------------------------------------------------------
+def test_wire_values_are_deg_s_float32_never_above_the_limit() -> None:
+    lim = np.radians([36.0, 48.0])
+    w = to_wire_deg(np.array([1.0, -0.5]), lim)  # joint 1 above its limit: clipped
+    assert w.dtype == np.float32
+    assert w[0] == np.float32(36.0) and w[1] == pytest.approx(-0.5 * DEG, rel=1e-7)
+    # rounding toward zero: |float32| <= |float64 deg/s| for every value
+    q = np.linspace(-0.6, 0.6, 1001)
+    w = to_wire_deg(np.column_stack([q, q]).ravel(), np.radians([36.0, 36.0] * 1001))
+    assert np.all(np.abs(w.astype(np.float64)) <= np.abs(np.degrees(np.column_stack([q, q]).ravel())))
+
+
+def test_unwrap_start_picks_the_branch_inside_the_limits() -> None:
+    lo, hi = jaco2.joint_limits()
+    raw = np.radians([350.0, 200.0, 10.0, 40.0, 0.0, 100.0, 359.0])
+    q_ref = np.radians([90.0, 180.0, 0.0, 180.0, 0.0, 180.0, 270.0])
+    q = unwrap_start(raw, q_ref, lo, hi)
+    # J1 continuous: 350 deg -> -10 deg is nearer 90 deg than 350; J7: 359 stays (nearer 270 than -1);
+    # limited J2, J4, J6: the only branch inside their limits.
+    assert np.degrees(q) == pytest.approx([-10.0, 200.0, 10.0, 40.0, 0.0, 100.0, 359.0])
+
+
+def test_feedback_is_unwrapped_continuously_across_360(tmp_path: Path) -> None:
+    q0 = [float(x) for x in jaco2.Q0]
+    q0[0] = math.radians(350.0)
+    cfg = fake_cfg(tmp_path, f"robot.q0={q0}")
+    drv = make_kortex_fake(cfg)
+    try:
+        q_start = drv.read().q
+        assert math.degrees(q_start[0]) == pytest.approx(350.0, abs=1e-4)
+        v = np.zeros(7)
+        v[0] = math.radians(30.0)
+        drv.write(v)
+        for _ in range(20):  # 20 x 0.1 s at 30 deg/s: 350 -> 410 deg, the feedback wraps at 360
+            drv.clock.sleep(0.1)
+            q = drv.read().q
+        assert math.degrees(q[0]) == pytest.approx(410.0, abs=1e-3)
+        assert drv.fake.positions_deg()[0] == pytest.approx(50.0, abs=1e-3)
+        rec = drv.fake.speed_commands[0]
+        assert sorted(i for i, _ in rec["speeds_deg"]) == list(range(7))  # every joint, 0-based
+        assert wire_deg(rec)[0] == pytest.approx(30.0, abs=1e-5)  # deg/s on the wire
+        drv.stop()
+    finally:
+        drv.close()
+    methods = [r["method"] for r in drv.fake.record]
+    assert methods[:2] == ["CreateSession", "SetServoingMode"] and methods[-1] == "CloseSession"
+    assert drv.fake.sessions[0]["session_inactivity_timeout"] == cfg.robot.session_timeout_ms
+    assert drv.fake.sessions[0]["connection_inactivity_timeout"] == cfg.robot.connection_timeout_ms
+    assert drv.fake.stop_count == 1  # close() sent no second Stop: the arm was stopped
+
+
+def test_server_errors_map_to_named_failures() -> None:
+    for sub, reason in ((22, "robot_fault"), (25, "emergency_stop"), (60, "speed_rejected"),
+                        (75, "wrong_servoing_mode"), (131, "timeout"), (57, "actuator_count_mismatch"),
+                        (1, "robot_error")):
+        f = map_server_error(KServerException(3, sub, "x"), "SendJointSpeedsCommand")
+        assert (f.reason, f.sub_code) == (reason, sub)
+        assert f"sub-code {sub}" in f.detail
+
+
+# -- whole runs ----------------------------------------------------------------------------
+def test_180_converges_deg_s_on_the_wire_within_the_configured_limit(tmp_path: Path) -> None:
+    limit = 0.3  # rad/s, below the arm's 36/48 deg/s
+    run = run_fake(fake_cfg(tmp_path, f"robot.speed_limit={limit}"))
+    assert run.error is None and run.result is not None
+    assert run.result.reason == "converged", run.result.detail
+    assert run.result.metrics.rfm_iterations > 0
+    cmds = run.fake.speed_commands
+    assert len(cmds) > 50
+    for c in cmds:
+        assert sorted(i for i, _ in c["speeds_deg"]) == list(range(7))
+        assert np.all(np.abs(wire_deg(c)) <= limit * DEG)  # the fake's own record, deg/s
+    # units: what the log says was applied (rad/s) is what the arm received x 180/pi
+    applied = [np.asarray(m["qdot_applied"]) for m in run.log.topic(T_CMD) if np.any(m["qdot_applied"])]
+    sent = [wire_deg(c) for c in cmds if np.any(wire_deg(c))]
+    assert len(applied) == len(sent)
+    for a, w in zip(applied, sent, strict=True):
+        np.testing.assert_allclose(w, a * DEG, rtol=1e-6, atol=1e-5)
+    assert max(np.max(np.abs(w)) for w in sent) == pytest.approx(limit * DEG, rel=1e-6)
+    assert_stopped_once(run, "converged")
+
+
+def test_cli_180_kortex_fake_converges_and_journal_stays_within_limits(tmp_path: Path) -> None:
+    j = tmp_path / "journal.jsonl"
+    r = spjctl("run", "--driver", "kortex-fake", "--log", str(tmp_path / "r.mcap"), "--set", f"robot.fake.journal={j}")
+    assert r.returncode == 0, r.stderr
+    assert "converged" in r.stdout and "loop timing" in r.stdout
+    recs = journal(j)
+    cmds = [x for x in recs if x["method"] == "SendJointSpeedsCommand"]
+    hw = np.degrees(jaco2.SPEED_LIMIT)
+    assert cmds and all(x["ok"] for x in cmds)
+    assert all(np.all(np.abs(wire_deg(x)) <= hw) for x in cmds)
+    assert [x["method"] for x in recs].count("Stop") == 1
+
+
+def test_arm_fault_stops_once(tmp_path: Path) -> None:
+    run = run_fake(fake_cfg(tmp_path, "robot.fake.fault_at_s=1.0"))
+    assert run.result is not None and run.result.reason == "robot_fault"
+    assert "ROBOT_IN_FAULT" in run.result.detail and "sub-code 22" in run.result.detail
+    assert_stopped_once(run, "robot_fault")
+
+
+def test_emergency_stop_stops_once(tmp_path: Path) -> None:
+    run = run_fake(fake_cfg(tmp_path, "robot.fake.estop_at_s=1.0"))
+    assert run.result is not None and run.result.reason == "emergency_stop"
+    assert "sub-code 25" in run.result.detail
+    assert_stopped_once(run, "emergency_stop")
+
+
+def test_method_timeout_stops_once(tmp_path: Path) -> None:
+    run = run_fake(fake_cfg(tmp_path, "robot.fake.delay_at_s=1.0", "robot.fake.delay_s=5.0"))
+    assert run.result is not None and run.result.reason == "timeout"
+    assert "METHOD_TIMEOUT" in run.result.detail
+    assert_stopped_once(run, "timeout")
+
+
+def test_dropped_connection_is_reported_not_hidden(tmp_path: Path) -> None:
+    run = run_fake(fake_cfg(tmp_path, "robot.fake.drop_at_s=1.0"))
+    assert run.result is not None and run.result.reason == "connection_lost"
+    ss = run.safety_stop
+    assert ss["stop_delivered"] is False and "connection" in ss["stop_error"]
+    assert run.fake.stop_count == 0  # nothing can reach the arm any more, and the log says so
+    assert run.log.complete
+
+
+# -- bad input -------------------------------------------------------------------------------
+def test_unreachable_ip_fails_within_the_connection_timeout(tmp_path: Path) -> None:
+    cfg = fake_cfg(tmp_path, "robot.ip=10.0.0.99", "robot.connection_timeout_ms=1500")
+    from drivers import kortex
+
+    clocks = []
+    real_sim = kortex.SimClock
+
+    def spy() -> object:
+        c = real_sim()
+        clocks.append(c)
+        return c
+
+    kortex.SimClock = spy  # type: ignore[misc]
+    try:
+        with pytest.raises(ConfigError) as e:
+            make_kortex_fake(cfg)
+    finally:
+        kortex.SimClock = real_sim  # type: ignore[misc]
+    assert "cannot reach a Kortex arm at 10.0.0.99:10000 within 1500 ms" in str(e.value)
+    assert clocks[0].now() == pytest.approx(1.5)  # gave up exactly at the timeout (fake's clock)
+    r = spjctl("run", "--driver", "kortex-fake", "--no-record", "--set", "robot.ip=10.0.0.99")
+    assert r.returncode == 2
+    assert "robot.ip: cannot reach" in one_line(r.stderr)
+
+
+def test_real_probe_fails_on_a_closed_port_with_a_clear_message() -> None:
+    from dataclasses import replace
+
+    from drivers import kortex, kortex_fake
+    from spjctl.rate import SimClock
+
+    with socket.socket() as s:  # a local port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    api: KortexApi = replace(kortex_fake.make_api(kortex_fake.FakeNetwork(SimClock())), probe=kortex._tcp_probe)
+    cfg = load_config(None, ["robot.ip=127.0.0.1", f"robot.port={port}", "robot.connection_timeout_ms=300"])
+    with pytest.raises(ConfigError) as e:
+        KortexArm(api, cfg, 7)
+    assert f"cannot reach a Kortex arm at 127.0.0.1:{port} within 300 ms" in str(e.value)
+
+
+def test_missing_kortex_api_says_what_to_install() -> None:
+    try:
+        import kortex_api  # noqa: F401
+    except ImportError:
+        pass
+    else:  # pragma: no cover
+        pytest.skip("kortex_api is installed")
+    with pytest.raises(ConfigError) as e:
+        load_kortex_api()
+    assert "kortex_api" in str(e.value) and "protobuf" in str(e.value)
+    r = spjctl("run", "--driver", "kortex", "--no-record", "--set", "robot.ip=192.168.1.10")
+    assert r.returncode == 2
+    line = one_line(r.stderr)
+    assert "kortex_api" in line and "protobuf==3.20" in line and "not on PyPI" in line
+
+
+def test_actuator_count_mismatch_is_named(tmp_path: Path) -> None:
+    r = spjctl("run", "--driver", "kortex-fake", "--no-record", "--set", "robot.fake.actuators=6")
+    assert r.returncode == 2
+    line = one_line(r.stderr)
+    assert "6 actuators" in line and "7 joints" in line and "57" in line
