@@ -143,9 +143,9 @@ def _calibration(cfg: RunConfig) -> Calibration:
     return Calibration(K, np.zeros(5), c.width, c.height)
 
 
-def open_capture(device: str) -> cv2.VideoCapture:
+def open_capture(device: int | str) -> cv2.VideoCapture:
     """cv2.VideoCapture on an index, a file or a URL; ConfigError when it cannot be opened."""
-    dev = device.strip()
+    dev = str(device).strip()
     with _quiet_opencv():
         if dev.isdigit():
             cap = cv2.VideoCapture(int(dev))

@@ -111,6 +111,10 @@ def run(
     if not quiet:
         title = f"{cfg.driver} · {cfg.controller.law} · roll {cfg.scenario.roll_deg:g}°"
         console.print(metrics_table(title, result.reason, result.detail, result.metrics.to_dict(), cfg.loop.dt))
+        if result.timing is not None:  # fixed-rate loop (spjctl.rate): period, jitter, overruns
+            from spjctl.rate import TimingStats
+
+            console.print(f"loop timing: {TimingStats(**result.timing).summary()}", highlight=False)
         if path:
             console.print(f"log: {path}")
     if not result.converged:

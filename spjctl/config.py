@@ -95,6 +95,26 @@ class TargetConfig(_Model):
     desired_depth: float = Field(1.0, gt=0)
 
 
+class KortexFakeConfig(_Model):
+    """Driver ``kortex-fake``: where the fake arm answers, and faults to inject.
+
+    Times are seconds on the fake's clock (simulated unless ``loop.realtime``).
+    """
+
+    #: The fake answers on this address only; any other robot.ip is unreachable.
+    ip: str = "192.168.1.10"
+    #: Actuators the fake reports; None = the kinematic model's joint count.
+    actuators: int | None = Field(None, gt=0)
+    fault_at_s: float | None = Field(None, ge=0)
+    estop_at_s: float | None = Field(None, ge=0)
+    drop_at_s: float | None = Field(None, ge=0)
+    #: From delay_at_s on, one call takes delay_s longer (a stall on the robot side).
+    delay_at_s: float | None = Field(None, ge=0)
+    delay_s: float = Field(0.0, ge=0)
+    #: JSON-lines journal of every call the fake received (its own record).
+    journal: str | None = None
+
+
 class RobotConfig(_Model):
     """Robot options; each driver uses what applies to it."""
 
@@ -110,6 +130,7 @@ class RobotConfig(_Model):
     password: str = "admin"
     session_timeout_ms: int = Field(1000, gt=0)
     connection_timeout_ms: int = Field(2000, gt=0)
+    fake: KortexFakeConfig = KortexFakeConfig()
 
 
 class CameraConfig(_Model):
@@ -128,7 +149,8 @@ class CameraConfig(_Model):
     tag_size: float = Field(0.096, gt=0)
     min_decision_margin: float = Field(30.0, ge=0)
     hold_frames: int = Field(5, ge=0)
-    device: str = "0"
+    #: OpenCV camera: a device index (0, "0"), a video file or a stream URL.
+    device: int | str = "0"
     calibration: str | None = None
 
 
@@ -153,6 +175,19 @@ class RecordConfig(_Model):
     image_every: int = Field(5, ge=0)
 
 
+class SafetyConfig(_Model):
+    """Safety supervisor (spjctl.safety); the deadline is loop.deadline_factor x loop.dt."""
+
+    #: Per-joint acceleration limit (rad/s^2): the change of the command per period is
+    #: scaled as a whole to fit. None = no limit.
+    accel_limit: list[float] | float | None = None
+    #: Stop before a joint enters this margin of its position limit; None = 0 for a
+    #: simulator, 5 deg for a real arm.
+    position_margin_deg: float | None = Field(None, ge=0)
+    #: Real time: a thread stops a moving arm when the loop stalls past the deadline.
+    watchdog: bool = True
+
+
 class RunConfig(_Model):
     driver: str = "viper850-sim"
     seed: int = 0
@@ -163,6 +198,7 @@ class RunConfig(_Model):
     camera: CameraConfig = CameraConfig()
     loop: LoopConfig = LoopConfig()
     record: RecordConfig = RecordConfig()
+    safety: SafetyConfig = SafetyConfig()
     dry_run: bool = False
 
 

@@ -1,8 +1,10 @@
 """The servo loop: read -> control -> write, with stop reasons and metrics.
 
 ``run_loop`` is the only place that sequences a driver, the controller and a
-sink. Every exit path stops the arm (``driver.stop()``) before returning or
-raising. Outcomes are named (:data:`REASONS`).
+sink. Commands and the final stop go through the safety supervisor
+(:class:`spjctl.safety.Supervisor`: limits, deadline, fixed rate, stop exactly
+once on every exit path, before returning or raising). Outcomes are named
+(:data:`REASONS`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from spjctl.controller import Controller
 from spjctl.driver import Driver
 from spjctl.laws import saturate
 from spjctl.metrics import Metrics, MetricsAccumulator
+from spjctl.safety import SAFETY_REASONS, SafetyStop, Supervisor
 from spjctl.sink import IterationRecord, NullSink, Sink
 from spjctl.target import Target
 
@@ -31,6 +34,7 @@ REASONS = {
     "lost_target": "features invalid for more than camera.hold_frames frames",
     "interrupted": "stopped by a signal or the user",
     "error": "an exception in the driver or the controller",
+    **SAFETY_REASONS,
 }
 
 
@@ -39,6 +43,7 @@ class RunResult:
     reason: str
     detail: str
     metrics: Metrics
+    timing: dict | None = None  # loop timing (spjctl.rate.TimingStats) when the loop kept a rate
 
     @property
     def converged(self) -> bool:
@@ -74,8 +79,10 @@ def run_loop(
     held = 0
     sigma_prev = 0
     reason, detail = "budget", f"{lp.max_iterations} iterations"
+    guard = Supervisor(cfg, driver, sink)
     try:
         for k in range(lp.max_iterations):
+            guard.begin(k)  # fixed rate (real time or a driver's clock) and the deadline
             obs = driver.read()
             acc.observe_pose(obs.cMo_true if obs.cMo_true is not None else obs.cMo)
             if not obs.valid:
@@ -88,7 +95,7 @@ def run_loop(
                 if held > cfg.camera.hold_frames:
                     reason, detail = "lost_target", f"{obs.reason or 'invalid features'} for {held} frames"
                     break
-                driver.write(zero)  # hold still while the camera recovers
+                guard.send(zero)  # hold still while the camera recovers
                 continue
             held = 0
             if not _finite(obs.q, obs.s, obs.Z, obs.cMo):
@@ -112,6 +119,11 @@ def run_loop(
                 reason, detail = "nan", "non-finite command"
                 break
             applied = saturate(out.qdot, info.qdot_max) if cfg.robot.saturate else out.qdot
+            try:
+                applied = guard.limit(applied, obs)  # speed/acceleration limits, position margins
+            except SafetyStop:
+                sink.iteration(IterationRecord(k, obs, eJe, out, zero))
+                raise
             acc.step(out.sigma, out.err_norm, out.cond, out.qdot, applied, out.tie_break)
             q_next = obs.q + applied * lp.dt
             bad = np.flatnonzero((q_next < info.q_min) | (q_next > info.q_max))
@@ -126,22 +138,25 @@ def run_loop(
                 reason, detail = "diverged", f"|e|_2 = {out.err_norm:.3g} (initial {err0:.3g})"
                 break
             sink.iteration(IterationRecord(k, obs, eJe, out, applied))
-            if not cfg.dry_run:
-                driver.write(applied)
+            guard.send(applied)  # not sent in a dry run
             if on_iteration is not None:
                 on_iteration(k, out.err_norm)
-    except KeyboardInterrupt:
-        reason, detail = "interrupted", "KeyboardInterrupt"
+    except SafetyStop as exc:
+        reason, detail = exc.reason, exc.detail
+    except KeyboardInterrupt as exc:
+        reason, detail = "interrupted", str(exc) or "SIGINT (KeyboardInterrupt)"
         raise
     except Exception as exc:
         reason, detail = "error", f"{type(exc).__name__}: {exc}"
         raise
     finally:
-        driver.stop()
-        metrics = acc.finish()
-        sink.event(
-            float("nan"),
-            "end",
-            {"reason": reason, "detail": detail, "metrics": metrics.to_dict()},
-        )
-    return RunResult(reason, detail, metrics)
+        # Stop exactly once and record why (safety_stop event); SIGINT/SIGTERM wait.
+        with guard.stopping(reason, detail):  # also logs the "timing" event
+            metrics = acc.finish()
+            sink.event(
+                float("nan"),
+                "end",
+                {"reason": reason, "detail": detail, "metrics": metrics.to_dict()},
+            )
+    timing = guard.timing()
+    return RunResult(reason, detail, metrics, None if timing is None else timing.to_dict())
