@@ -1,0 +1,71 @@
+"""Killing a running `spjctl run` (real processes): SIGINT and SIGTERM finalize the log;
+after `kill -9` everything up to the last second is read back."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from spjctl.recording import T_CMD, T_EVENT, T_OBS, read_log, recover
+
+
+def start_realtime_run(log: Path) -> tuple[subprocess.Popen[str], float]:
+    """A 180 deg run paced in real time (dt = 40 ms, ~7 s); returns when the log exists."""
+    p = subprocess.Popen(
+        [sys.executable, "-m", "spjctl", "run", "--log", str(log), "--set", "loop.realtime=true"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 30
+    while not log.exists():
+        assert p.poll() is None, p.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    return p, time.monotonic()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_sigint_and_sigterm_leave_a_finalized_log(tmp_path: Path, sig: signal.Signals) -> None:
+    log = tmp_path / "run.mcap"
+    p, _ = start_realtime_run(log)
+    time.sleep(1.5)
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130, err
+    data = read_log(log)
+    assert data.complete and not data.problems
+    end = data.end_event()
+    assert end is not None and end["data"]["reason"] == "interrupted"
+    n = len(data.topic(T_OBS))
+    assert n > 10 and len(data.topic(T_CMD)) == n
+
+
+def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
+    log = tmp_path / "run.mcap"
+    p, t_created = start_realtime_run(log)
+    time.sleep(3.5)
+    t_kill = time.monotonic()
+    os.kill(p.pid, signal.SIGKILL)
+    p.communicate(timeout=30)
+    assert p.returncode == -signal.SIGKILL
+    data = read_log(log)
+    assert not data.complete and data.problems  # never finalized...
+    obs = data.topic(T_OBS)
+    assert obs, "nothing recovered"
+    # ...but in real time the loop's clock t tracks the wall clock since the log was
+    # created, so the steps of all but the last second (plus scheduling slack) are there.
+    lived = t_kill - t_created
+    assert obs[-1]["t"] >= lived - 1.0 - 0.4, (obs[-1]["t"], lived)
+    assert [o["k"] for o in obs] == list(range(len(obs)))  # no hole
+    assert not any(e["kind"] == "end" for e in data.topic(T_EVENT))
+    fixed = tmp_path / "fixed.mcap"
+    recover(log, fixed)
+    again = read_log(fixed)
+    assert again.complete and len(again.topic(T_OBS)) == len(obs)
