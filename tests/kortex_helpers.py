@@ -68,6 +68,8 @@ def assert_stopped_once(run: FakeRun, reason: str) -> None:
     assert ss["reason"] == reason and ss["stop_delivered"] is True
     end = run.events("end")
     assert len(end) == 1 and end[0]["data"]["reason"] == reason
+    timing = run.events("timing")  # the fixed-rate loop's statistics are logged too
+    assert len(timing) == 1 and timing[0]["data"]["dt"] == run.log.config["loop"]["dt"]
 
 
 def journal(path: Path) -> list[dict[str, Any]]:

@@ -279,6 +279,7 @@ def test_watchdog_stops_a_loop_stuck_in_the_camera(tmp_path: Path) -> None:
     assert run.result is not None and run.result.reason == "deadline"
     assert "watchdog" in run.result.detail
     assert run.safety_stop["stop_sent_by"] == "watchdog"
+    assert run.result.timing is not None and run.result.timing["clock"] == "real"
     assert_stopped_once(run, "deadline")
 
 
