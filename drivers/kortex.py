@@ -376,10 +376,12 @@ class KortexDriver:
             return Observation(
                 t=t, q=self.q.copy(), s=r.s, Z=r.Z, cMo=r.cMo, valid=r.valid, reason=r.reason,
                 cMo_true=inv_h(fMc) @ self.fMo, fMc_true=fMc, fMo_true=self.fMo, image=r.image,
+                corners_px=r.corners_px,
             )
         r = self.camera.observe(None, None)
         return Observation(
-            t=t, q=self.q.copy(), s=r.s, Z=r.Z, cMo=r.cMo, valid=r.valid, reason=r.reason, image=r.image
+            t=t, q=self.q.copy(), s=r.s, Z=r.Z, cMo=r.cMo, valid=r.valid, reason=r.reason, image=r.image,
+            corners_px=r.corners_px,
         )
 
     def eJe(self, q: Array) -> Array:

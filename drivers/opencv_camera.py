@@ -185,9 +185,9 @@ class OpenCvCamera:
         self.cap = open_capture(c.device)
         self.frames = 0
 
-    def _invalid(self, reason: str, image: Array | None = None) -> CameraReading:
+    def _invalid(self, reason: str, image: Array | None = None, corners: Array | None = None) -> CameraReading:
         n = len(self.points_o)
-        return CameraReading(np.full((n, 2), np.nan), np.full(n, np.nan), None, False, reason, image)
+        return CameraReading(np.full((n, 2), np.nan), np.full(n, np.nan), None, False, reason, image, corners)
 
     def observe(self, fMc: Array | None = None, fMo: Array | None = None) -> CameraReading:
         """The poses are ignored: a real camera sees what is there."""
@@ -204,12 +204,13 @@ class OpenCvCamera:
         det = self.detector.detect(gray)
         if det is None:
             return self._invalid("tag_not_found", gray)
+        corners = det.corners_px
         s, Z, cMo = tag_features(det, self.points_o, self.calib.K, self.calib.dist)
         if cMo is None:
-            return self._invalid("pose_failed", gray)
+            return self._invalid("pose_failed", gray, corners)
         if np.any(Z <= 0.0):
-            return CameraReading(s, Z, cMo, False, "point_behind_camera", gray)
-        return CameraReading(s, Z, cMo, True, "", gray)
+            return CameraReading(s, Z, cMo, False, "point_behind_camera", gray, corners)
+        return CameraReading(s, Z, cMo, True, "", gray, corners)
 
     def close(self) -> None:
         self.cap.release()
