@@ -76,7 +76,9 @@ def _per_joint(value: float | list[float] | None, n: int, what: str) -> Array | 
     if a.ndim == 0:
         a = np.full(n, float(a))
     if a.shape != (n,) or not np.all(a > 0):
-        raise ValueError(f"{what}: needs one positive value or {n} of them")
+        from spjctl.config import ConfigError
+
+        raise ConfigError(f"{what}: needs one positive value or {n} of them (got {value!r})")
     return a
 
 
