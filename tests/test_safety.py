@@ -328,3 +328,23 @@ def test_signal_to_a_running_spjctl_stops_the_arm_once(tmp_path: Path, sig: sign
     ev = [e["data"] for e in data.topic(T_EVENT) if e["kind"] == "safety_stop"]
     assert len(ev) == 1 and ev[0]["reason"] == "interrupted" and ev[0]["stop_delivered"]
     assert ev[0]["detail"] == ("SIGTERM" if sig == signal.SIGTERM else "SIGINT (KeyboardInterrupt)")
+
+
+def test_a_second_ctrl_c_during_the_stop_waits_until_it_is_done() -> None:
+    """SIGINT arriving while the stop is being sent is held, then delivered after the log is written."""
+    g, d, s = guard()
+    g.send(np.array([0.1, 0.0, 0.0]))
+    real_stop = d.stop
+
+    def stop_interrupted() -> None:
+        os.kill(os.getpid(), signal.SIGINT)  # the user presses Ctrl-C again, mid-stop
+        time.sleep(0.01)
+        real_stop()
+
+    d.stop = stop_interrupted  # type: ignore[method-assign]
+    with pytest.raises(KeyboardInterrupt):
+        with g.stopping("interrupted", "SIGINT"):
+            s.event(0.0, "end", {"reason": "interrupted"})
+    assert d.stops == 1
+    assert [k for k, _ in s.events] == ["safety_stop", "end"]  # both written before the interrupt
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
