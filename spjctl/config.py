@@ -66,6 +66,9 @@ class ControllerConfig(_Model):
     switching: Literal["latched", "hysteresis"] = "latched"
     hysteresis_deg: float = Field(5.0, ge=0)
     tie_break: TieBreakConfig = TieBreakConfig()
+    #: Run the step through spjctl.fastpath (same results within 1e-12); false = the
+    #: plain spjctl.laws composition (the reference).
+    fast_path: bool = True
 
     @model_validator(mode="after")
     def _law_gain(self) -> ControllerConfig:

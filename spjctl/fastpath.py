@@ -1,0 +1,331 @@
+"""Fast path of the control step: the same numbers as :mod:`spjctl.laws`, a fraction of the time.
+
+:class:`FastStep` is what :meth:`spjctl.controller.Controller.step` runs when
+``controller.fast_path`` is true (the default). It computes exactly what the
+reference composition of :mod:`spjctl.laws` computes; the reference stays the
+readable definition and the oracle of ``tests/test_fastpath.py``.
+
+Where the time goes in the reference (a 4-point, 6-DoF step, ~65-85 us here)
+and what this module does instead:
+
+- The interaction matrices L_s (3) and L_s + L_s* (13)-(15) are built with a
+  dozen NumPy slice assignments (~0.3 us each). Here they are built as Python
+  floats with the *same* IEEE operations in the same order (1/Z, x*iz, -(1+x^2),
+  ...), so every entry is bit-identical, then turned into one array.
+- ``np.linalg.svd`` spends half of its ~13 us in the Python wrapper (type
+  checks, ``errstate``, ``astype``). Here the LAPACK gufunc behind it
+  (``_umath_linalg.svd_s``, divide-and-conquer ``dgesdd``) is called directly:
+  bit-identical U, S, V^T (tested), ~7 us. Non-convergence, which the wrapper
+  reports through ``errstate``, is detected from non-finite singular values and
+  raised as the same ``LinAlgError``. An SVD is the cheapest *exact* choice: the
+  pseudo-inverse must drop singular values under 1e-6 x the largest and report
+  sigma_max / sigma_min_kept (SPEC section 2), and the alternatives measured
+  (eigen-decomposition of J^T J, normal equations, QR) square the condition
+  number or change the rounding, which the condition numbers of ESM near 180 deg
+  (1e5-1e6) amplify to ~1e-6 (eigh) and ~1e-10 (QR) relative differences in the
+  command; see docs/BENCHMARKS.md.
+- The task Jacobian is formed exactly as the reference does, ((L+L*) cVe) eJe
+  (``ndarray.dot`` is the same BLAS dgemm as ``@``, tested bit-identical), and
+  the pseudo-inverse exactly as ``laws.pinv`` does, (V / sigma) U^T, then
+  applied to e: rewriting either product (e.g. V ((U^T e) / sigma), or a cached
+  cVe eJe) is cheaper but changes the last bits of J, and cond(J) ~ 1e6 turns
+  those into 1e-10 differences of q_dot. Constant products that the reference
+  evaluates the same way every step (L* cVe for JPC-desired and MJP) are cached.
+- Roll-first mode (25)-(26) in closed form: J_p has one non-zero column j, so
+  J_sp = (L+L*) cVe J_p has one non-zero column a = (L+L*) w with the constant
+  w = cVe J_p[:, j]. Its SVD is sigma_1 = |a| (the other singular values are 0,
+  below the 1e-6 threshold), so J_sp^+ e = (a.e / |a|^2) on joint j, rank 1,
+  cond 1 (SPEC: "J_sp in RFM reports 1"). No matrix is built at all. The result
+  equals the SVD reference within a few ulps (cond 1: nothing is amplified).
+- The adaptive gain (24) reads |u|_inf from a Python list instead of
+  ``np.max(np.abs(u))`` (2.5 us of ufunc overhead for 6 numbers).
+
+Everything else (switching signal sigma, tie break at 180 deg, outputs) is the
+reference's own logic, on the controller's own state, so replaying a log
+recorded with either path through the same path is bit-exact.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.linalg import LinAlgError
+
+from spjctl import laws
+from spjctl.controller import SIGMA_FULL, SIGMA_RFM, ControlOutput
+from spjctl.geometry import roll_error
+
+if TYPE_CHECKING:
+    from spjctl.controller import Controller
+
+Array = np.ndarray
+
+try:  # the gufunc np.linalg.svd(a, full_matrices=False) calls (NumPy >= 1.25 and 2.x)
+    from numpy.linalg import _umath_linalg
+
+    _SVD_S = _umath_linalg.svd_s
+except (ImportError, AttributeError):  # pragma: no cover - older/other NumPy: the public wrapper
+
+    def _SVD_S(a: Array) -> tuple[Array, Array, Array]:
+        return np.linalg.svd(a, full_matrices=False)
+
+
+def svd_reduced(J: Array) -> tuple[Array, Array, Array]:
+    """(U, sigma, V^T) of J, bit-identical to ``np.linalg.svd(J, full_matrices=False)``.
+
+    Non-finite input raises ``LinAlgError`` *before* LAPACK sees it: with an
+    Inf entry ``dgesdd`` does not return (measured: ``np.linalg.svd`` of an 8x6
+    matrix with one Inf hangs), and NaN gives the wrapper's "SVD did not converge".
+    """
+    if not math.isfinite(J.sum()):
+        raise LinAlgError("SVD did not converge (non-finite task Jacobian)")
+    U, sv, Vt = _SVD_S(J)
+    return U, sv, Vt
+
+
+def pinv_matrix(J: Array, rcond: float = laws.PINV_RCOND) -> tuple[Array, int, float]:
+    """(J^+, rank, cond) with :func:`spjctl.laws.pinv`'s semantics and bits."""
+    U, sv, Vt = svd_reduced(J)
+    svl = sv.tolist()
+    s0 = svl[0]
+    if not math.isfinite(s0):
+        raise LinAlgError("SVD did not converge")
+    if s0 == 0.0:
+        return np.zeros((J.shape[1], J.shape[0])), 0, math.inf
+    tol = rcond * s0
+    r = 0
+    for v in svl:  # sorted descending
+        if v > tol:
+            r += 1
+        else:
+            break
+    if r == len(svl):
+        P = (Vt.T / sv).dot(U.T)
+    else:  # rank-deficient: the same slices as laws.pinv
+        P = (Vt[:r].T / sv[:r]).dot(U[:, :r].T)
+    return P, r, s0 / svl[r - 1]
+
+
+def pinv_solve(J: Array, e: Array, rcond: float = laws.PINV_RCOND) -> tuple[Array, int, float]:
+    """(J^+ e, rank, cond), bit-identical to ``laws.pinv(J).J_pinv @ e``."""
+    P, r, cond = pinv_matrix(J, rcond)
+    return P.dot(e), r, cond
+
+
+def interaction_rows(sl: list[float], zl: list[float]) -> list[float]:
+    """L_s (3) as a flat row-major list of floats, bit-identical to ``laws.interaction_matrix``."""
+    out: list[float] = []
+    for i, z in enumerate(zl):
+        x, y = sl[2 * i], sl[2 * i + 1]
+        iz = 1.0 / z
+        xy = x * y
+        out += (-iz, 0.0, x * iz, xy, -(1.0 + x * x), y, 0.0, -iz, y * iz, 1.0 + y * y, -x * y, -x)
+    return out
+
+
+def mean_rows(sl: list[float], zl: list[float], ls: list[float]) -> list[float]:
+    """L_s + L_s* (13)-(15) as a flat list, bit-identical to ``interaction_matrix(s, Z) + L_star``.
+
+    ``ls`` is L_s* flattened. Each entry is the reference's L_s entry (same
+    operations) plus the L_s* entry, one rounding each, as NumPy does.
+    """
+    out: list[float] = []
+    for i, z in enumerate(zl):
+        x, y = sl[2 * i], sl[2 * i + 1]
+        iz = 1.0 / z
+        b = 12 * i
+        out += (
+            -iz + ls[b],
+            0.0 + ls[b + 1],
+            x * iz + ls[b + 2],
+            x * y + ls[b + 3],
+            -(1.0 + x * x) + ls[b + 4],
+            y + ls[b + 5],
+            0.0 + ls[b + 6],
+            -iz + ls[b + 7],
+            y * iz + ls[b + 8],
+            (1.0 + y * y) + ls[b + 9],
+            -x * y + ls[b + 10],
+            -x + ls[b + 11],
+        )
+    return out
+
+
+class FastStep:
+    """Precomputed constants of one :class:`~spjctl.controller.Controller` and its fast ``step``.
+
+    It reads and writes the controller's switching state (``ctrl.sigma``) and
+    uses its switching and tie-direction rules, so the two paths can be swapped
+    on the same controller.
+    """
+
+    def __init__(self, ctrl: Controller) -> None:
+        self.ctrl = ctrl
+        cfg = ctrl.cfg
+        self.law = cfg.law
+        self.n = ctrl.n_joints
+        self.s_star = np.ascontiguousarray(ctrl.s_star, dtype=np.float64).reshape(-1)
+        self.k = self.s_star.size // 2
+        self.L_star = np.ascontiguousarray(ctrl.L_star)
+        self.ls = self.L_star.reshape(-1).tolist()
+        self.cVe = np.ascontiguousarray(ctrl.cVe)
+        self.cVe5 = self.cVe[5].copy()
+        # (L* cVe): the reference evaluates (L* @ cVe) @ eJe left to right, so caching the
+        # left product gives the same bits (JPC-desired, MJP).
+        self.LsVe = self.L_star.dot(self.cVe)
+        self.J_p = np.ascontiguousarray(ctrl.J_p)
+        self.cdMo = ctrl.cdMo
+        cdR = ctrl.cdMo[:3, :3]
+        # delta = atan2(R[1,0], R[0,0]) of cdR cR^T; with cdR = I (cdMo = T(0, 0, Z*), the
+        # usual target) that is atan2(cR[0,1], cR[0,0]) exactly (products by 1 and 0 are exact).
+        self.cd_identity = bool(np.array_equal(cdR, np.eye(3)))
+        # Gain (24) parameters, read once instead of per step through pydantic models.
+        g = cfg.gain
+        self.gain_const = g.kind == "constant"
+        self.lam = float(g.lam)
+        self.lam0, self.lam_inf, self.slope0 = float(g.lam0), float(g.lam_inf), float(g.slope0)
+        self.gain_input = g.input
+        self.kappa = float(cfg.tie_break.kappa) if ctrl.tie_joint >= 0 else 0.0
+        self.tie_joint = ctrl.tie_joint
+        # Closed-form roll-first mode needs exactly one non-zero column of J_p.
+        cols = np.flatnonzero(np.any(self.J_p != 0.0, axis=0))
+        self.rfm_joint = int(cols[0]) if cols.size == 1 else -1
+        if self.rfm_joint >= 0:
+            w = self.cVe.dot(self.J_p[:, self.rfm_joint])
+            self.w = w.tolist()
+            # (L* w): the constant half of the roll column a = (L + L*) w.
+            self.lsw = self.L_star.dot(w).tolist()
+        self.switching = ctrl.switching
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    def _lam(self, err_inf: float, u_inf: float, factor: float) -> float:
+        """The gain of :func:`spjctl.controller.make_gain`, from |e|_inf and |u|_inf."""
+        if self.gain_const:
+            return self.lam
+        which = self.gain_input
+        if which == "feature_error":
+            x = err_inf
+        elif which == "joint_command":
+            x = u_inf
+        else:  # ViSP: |J1^+ e|_inf with J1 = J / factor
+            x = factor * u_inf
+        return laws.adaptive_gain(x, self.lam0, self.lam_inf, self.slope0)
+
+    def _delta(self, cMo: Array | None) -> float:
+        if cMo is None:
+            return math.nan
+        if self.cd_identity:
+            r10 = float(cMo[0, 1])
+            if r10 != 0.0:  # an exact 0 could be -0 in the reference's BLAS sum: let it decide
+                return math.atan2(r10, float(cMo[0, 0]))
+        return roll_error(self.cdMo, cMo)
+
+    def _full(self, J: Array, e: Array, err_inf: float, factor: float) -> tuple[Array, float, float, int]:
+        """q_dot = -factor lambda J^+ e (the common form of (12), (15), (16))."""
+        u, r, cond = pinv_solve(J, e)
+        lam = self._lam(err_inf, max(map(abs, u.tolist())), factor)
+        return u * (-(factor * lam)), lam, cond, r
+
+    # -- the step --------------------------------------------------------------------------
+
+    def step(self, s: Array, Z: Array, cMo: Array | None, eJe: Array) -> ControlOutput:
+        """Same contract and results as the reference :meth:`Controller.step`."""
+        ctrl = self.ctrl
+        s_flat = np.asarray(s, dtype=np.float64).reshape(-1)
+        e = s_flat - self.s_star
+        el = e.tolist()
+        sl = s_flat.tolist()
+        zl = np.asarray(Z, dtype=np.float64).tolist()
+        err_norm = math.sqrt(e.dot(e))  # = np.linalg.norm(e) (sqrt of the same ddot)
+        err_inf = max(map(abs, el))
+        delta = self._delta(cMo)
+        sigma = 0
+        if self.switching:
+            sigma = ctrl.sigma = ctrl._update_sigma(delta)
+        tie = False
+        law = self.law
+        if sigma == SIGMA_RFM:
+            if self.rfm_joint >= 0:
+                return self._rfm(sl, zl, el, err_norm, err_inf, delta, cMo, eJe)
+            J = np.array(mean_rows(sl, zl, self.ls)).reshape(2 * self.k, 6).dot(self.cVe).dot(self.J_p)
+            u, rank, cond = pinv_solve(J, e)
+            if self.kappa > 0.0:
+                a = J[:, self.tie_joint]
+                na = float(np.linalg.norm(a))
+                if na > 0.0 and err_norm > 0.0 and abs(float(a @ e)) < self.kappa * na * err_norm:
+                    u = np.zeros_like(u)
+                    u[self.tie_joint] = -ctrl._tie_dir(delta, eJe) * self.kappa * err_norm / na
+                    tie = True
+            lam = self._lam(err_inf, max(map(abs, u.tolist())), 2.0)
+            qdot = u * (-(2.0 * lam))
+        elif sigma == SIGMA_FULL or law == "esm":
+            A = np.array(mean_rows(sl, zl, self.ls)).reshape(2 * self.k, 6)
+            qdot, lam, cond, rank = self._full(A.dot(self.cVe).dot(eJe), e, err_inf, 2.0)
+        elif law == "jpc_desired":
+            qdot, lam, cond, rank = self._full(self.LsVe.dot(eJe), e, err_inf, 1.0)
+        elif law == "jpc_current":
+            L = np.array(interaction_rows(sl, zl)).reshape(2 * self.k, 6)
+            qdot, lam, cond, rank = self._full(L.dot(self.cVe).dot(eJe), e, err_inf, 1.0)
+        elif law == "mjp":
+            L = np.array(interaction_rows(sl, zl)).reshape(2 * self.k, 6)
+            Pc, rc, cc = pinv_matrix(L.dot(self.cVe).dot(eJe))
+            Pd, rd, cd = pinv_matrix(self.LsVe.dot(eJe))
+            u = (Pc + Pd).dot(e)
+            lam = self._lam(err_inf, max(map(abs, u.tolist())), 0.5)
+            qdot = u * (-(0.5 * lam))
+            cond, rank = (cc, rc) if cc >= cd else (cd, rd)
+        elif law == "mesm":
+            if cMo is None:
+                raise ValueError("MESM needs a pose estimate (camera gave none)")
+            T = laws.mesm_T(self.cdMo, cMo)
+            L = np.array(interaction_rows(sl, zl)).reshape(2 * self.k, 6)
+            J = (L + self.L_star @ np.linalg.inv(T)) @ self.cVe @ eJe
+            qdot, lam, cond, rank = self._full(J, e, err_inf, 2.0)
+        else:  # pragma: no cover - the config's Literal forbids it
+            raise ValueError(f"unknown law {law}")
+        return ControlOutput(qdot, sigma, lam, delta, err_norm, err_inf, cond, rank, tie)
+
+    def _rfm(
+        self,
+        sl: list[float],
+        zl: list[float],
+        el: list[float],
+        err_norm: float,
+        err_inf: float,
+        delta: float,
+        cMo: Array | None,
+        eJe: Array,
+    ) -> ControlOutput:
+        """Roll-first mode (25)-(26) in closed form: J_sp^+ e = (a.e / |a|^2) on joint j."""
+        w0, w1, w2, w3, w4, w5 = self.w
+        lsw = self.lsw
+        ae = aa = 0.0
+        for i, z in enumerate(zl):
+            x, y = sl[2 * i], sl[2 * i + 1]
+            iz = 1.0 / z
+            xy = x * y
+            # rows of L_s (3) times w, plus the constant L* w
+            ax = lsw[2 * i] + (-iz * w0 + x * iz * w2 + xy * w3 - (1.0 + x * x) * w4 + y * w5)
+            ay = lsw[2 * i + 1] + (-iz * w1 + y * iz * w2 + (1.0 + y * y) * w3 - xy * w4 - x * w5)
+            ae += ax * el[2 * i] + ay * el[2 * i + 1]
+            aa += ax * ax + ay * ay
+        if not math.isfinite(aa):
+            raise LinAlgError("SVD did not converge (non-finite task Jacobian)")
+        qdot = np.zeros(self.n)
+        j = self.rfm_joint
+        tie = False
+        if aa == 0.0:  # J_sp = 0: the reference's rank-0 pseudo-inverse (zero command)
+            lam = self._lam(err_inf, 0.0, 2.0)
+            return ControlOutput(qdot, SIGMA_RFM, lam, delta, err_norm, err_inf, math.inf, 0, False)
+        uj = ae / aa
+        if self.kappa > 0.0 and self.tie_joint == j:
+            na = math.sqrt(aa)
+            if err_norm > 0.0 and abs(ae) < self.kappa * na * err_norm:
+                uj = -self.ctrl._tie_dir(delta, eJe) * self.kappa * err_norm / na
+                tie = True
+        lam = self._lam(err_inf, abs(uj), 2.0)
+        qdot[j] = -(2.0 * lam) * uj
+        return ControlOutput(qdot, SIGMA_RFM, lam, delta, err_norm, err_inf, 1.0, 1, tie)
