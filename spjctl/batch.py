@@ -64,6 +64,7 @@ from spjctl.config import (
     RunConfig,
     apply_overrides,
     format_validation_error,
+    parse_value,
     read_yaml,
     set_path,
 )
@@ -219,8 +220,12 @@ def _locate(loc: tuple[Any, ...], origins: list[tuple[str, str]]) -> str | None:
     return best[1] if best else None
 
 
-def load_experiment(path: str | Path, base_overrides: list[str] | None = None) -> Experiment:
-    """Read an experiment file, expand its episodes and validate every one of them."""
+def load_experiment(path: str | Path, overrides: list[str] | None = None) -> Experiment:
+    """Read an experiment file, expand its episodes and validate every one of them.
+
+    ``overrides`` (``FIELD=VALUE``, the CLI's ``--set``) apply to every episode, after the
+    grid and the variants, so ``--set robot.saturate=false`` reruns a whole table unsaturated.
+    """
     source = Path(path)
     raw = read_yaml(source)
     try:
@@ -228,9 +233,12 @@ def load_experiment(path: str | Path, base_overrides: list[str] | None = None) -
     except ValidationError as exc:
         raise ConfigError(format_validation_error(str(source), exc)) from None
     base, base_src = _resolve_base(spec, source)
-    if base_overrides:
-        base = apply_overrides(base, base_overrides)
-        base_src += " (with --set)"
+    cli_sets: list[tuple[str, Any]] = []
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item}: expected FIELD=VALUE")
+        key, val = item.split("=", 1)
+        cli_sets.append((key.strip(), parse_value(val)))
 
     # Every overridden field must exist before any value is looked at.
     named: list[tuple[str, str]] = [(k, f"grid.{k}") for k in spec.grid]
@@ -239,6 +247,7 @@ def load_experiment(path: str | Path, base_overrides: list[str] | None = None) -
         named += [(k, f"cases[{i}] ({c.name}).set.{k}") for k in c.set]
     for i, v in enumerate(spec.variants):
         named += [(k, f"variants[{i}] ({v.name}).set.{k}") for k in v.set]
+    named += [(k, f"--set {k}") for k, _ in cli_sets]
     for key, origin in named:
         why = field_error(key)
         if why:
@@ -275,10 +284,12 @@ def load_experiment(path: str | Path, base_overrides: list[str] | None = None) -
                 values.update(zip(grid_keys, g, strict=True))
                 values.update(zip(zip_keys, z, strict=True))
                 label = ", ".join(format_value(v) for v in values.values()) or "run"
-                row_id = "_".join(
-                    [slug(case.id or case.name)] * bool(spec.cases)
-                    + [slug(format_value(v)) for v in [*g, *z]]
-                ) or "run"
+                row_id = (
+                    "_".join(
+                        [slug(case.id or case.name)] * bool(spec.cases) + [slug(format_value(v)) for v in [*g, *z]]
+                    )
+                    or "run"
+                )
                 if label in rows:
                     raise ConfigError(f"{source}: two rows share the label {label!r}; give cases distinct names")
                 rows.append(label)
@@ -297,6 +308,9 @@ def load_experiment(path: str | Path, base_overrides: list[str] | None = None) -
                     for k, v in var.set.items():
                         set_path(data, k, v)
                         origins.append((k, f"variants[{vi}] ({var.name}).set.{k}"))
+                    for k, v in cli_sets:
+                        set_path(data, k, v)
+                        origins.append((k, f"--set {k}"))
                     eid = f"{slug(var.id or var.name)}_{row_id}" if len(variants) > 1 else row_id
                     while eid in ids:
                         eid += "_"

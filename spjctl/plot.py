@@ -55,6 +55,15 @@ class RunData:
         return np.sum(self.qdot_applied**2, axis=1)
 
     @property
+    def energy_cmd(self) -> Array:
+        return np.sum(self.qdot_cmd**2, axis=1)
+
+    @property
+    def saturated(self) -> bool:
+        """Did saturation cut any command? (the last step sends zero by design)"""
+        return not np.allclose(self.qdot_cmd[:-1], self.qdot_applied[:-1], equal_nan=True)
+
+    @property
     def switch_k(self) -> int | None:
         """Iteration of the RFM -> full-law switch (None when there is none)."""
         idx = np.flatnonzero((self.sigma[:-1] == 2) & (self.sigma[1:] == 1))
@@ -183,8 +192,7 @@ def plot_run(path: str | Path, png: str | Path, title: str | None = None) -> Pat
     ax = axs[0, 1]  # (b) joint velocities
     for j in range(run.qdot_applied.shape[1]):
         ax.plot(run.k, run.qdot_applied[:, j], lw=1.1, label=f"q̇{j + 1}")
-    # the last step (converged, or a refused command) sends zero: not a saturation
-    if not np.allclose(run.qdot_cmd[:-1], run.qdot_applied[:-1], equal_nan=True):
+    if run.saturated:
         ax.plot(run.k, np.max(np.abs(run.qdot_cmd), axis=1), "k:", lw=0.9, label="max |commanded|")
     _mark_switch(ax, run)
     ax.set_title("(b) joint velocities (applied)")
@@ -202,9 +210,16 @@ def plot_run(path: str | Path, png: str | Path, title: str | None = None) -> Pat
     ax.legend(fontsize=7, ncol=2)
 
     ax = axs[0, 3]  # (d) energy
-    ax.plot(run.k, run.energy, color="tab:red", lw=1.2)
+    n = len(run.k) - 1 if len(run.k) > 1 and not np.any(run.qdot_applied[-1]) else len(run.k)
+    ax.plot(run.k[:n], run.energy[:n], color="tab:red", lw=1.2, label="applied")
+    title = f"(d) joint energy Σq̇², peak {np.nanmax(run.energy):.3g}"
+    if run.saturated:
+        ax.plot(run.k[:n], run.energy_cmd[:n], "k:", lw=0.9, label="commanded")
+        ax.set_yscale("log")
+        ax.legend(fontsize=7)
+        title = f"(d) Σq̇² peak {np.nanmax(run.energy):.3g} (commanded {np.nanmax(run.energy_cmd):.3g})"
     _mark_switch(ax, run)
-    ax.set_title(f"(d) joint energy Σq̇² (peak {np.nanmax(run.energy):.3g})")
+    ax.set_title(title)
     ax.set_xlabel("iteration")
 
     ax = axs[1, 0]  # (e) condition number
@@ -265,12 +280,22 @@ def plot_compare(paths: list[str | Path], png: str | Path, labels: list[str] | N
         axs[1].semilogy(r.k, r.cond, lw=1.2, label=tag)
         # the final step sends zero (converged or refused): leave it out of the speed curves
         n = len(r.k) - 1 if len(r.k) > 1 and not np.any(r.qdot_applied[-1]) else len(r.k)
-        axs[2].semilogy(r.k[:n], np.maximum(r.energy[:n], 1e-30), lw=1.2, label=tag)
+        (line,) = axs[2].semilogy(r.k[:n], np.maximum(r.energy[:n], 1e-30), lw=1.2, label=tag)
         vmax = np.max(np.abs(r.qdot_applied[:n]), axis=1)
         axs[3].semilogy(r.k[:n], np.maximum(vmax, 1e-30), lw=1.2, label=tag)
+        if r.saturated:  # what the law asked for, dotted in the same colour
+            c = line.get_color()
+            axs[2].semilogy(r.k[:n], np.maximum(r.energy_cmd[:n], 1e-30), ":", color=c, lw=1.0)
+            vcmd = np.max(np.abs(r.qdot_cmd[:n]), axis=1)
+            axs[3].semilogy(r.k[:n], np.maximum(vcmd, 1e-30), ":", color=c, lw=1.0)
     for ax, name in zip(
         axs,
-        ("‖e‖₂", "task-Jacobian condition number", "joint energy Σq̇² (applied)", "max |q̇ᵢ| applied (rad/s)"),
+        (
+            "‖e‖₂",
+            "task-Jacobian condition number",
+            "joint energy Σq̇² (applied; dotted: commanded)",
+            "max |q̇ᵢ| (rad/s) (applied; dotted: commanded)",
+        ),
         strict=True,
     ):
         ax.set_title(name)

@@ -262,3 +262,14 @@ EXPERIMENTS = Path(__file__).resolve().parent.parent / "configs" / "experiments"
 def test_shipped_experiments_validate(table: Path) -> None:
     exp = load_experiment(table)
     assert exp.episodes and all(e.config["driver"] == "viper850-sim" for e in exp.episodes)
+
+
+def test_set_overrides_every_episode_last(tmp_path: Path) -> None:
+    p = small_experiment(tmp_path)
+    exp = load_experiment(p, ["robot.saturate=true", "controller.gain.lam=0.25"])
+    assert all(e.config["robot"]["saturate"] is True for e in exp.episodes)
+    assert all(e.config["controller"]["gain"]["lam"] == 0.25 for e in exp.episodes)  # over the variant's 0.5
+    with pytest.raises(ConfigError, match=r"--set robot\.saturat: unknown field"):
+        load_experiment(p, ["robot.saturat=true"])
+    with pytest.raises(ConfigError, match=r"--set robot\.saturate"):
+        load_experiment(p, ["robot.saturate=[1, 2]"])

@@ -26,9 +26,7 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         ("spjasm", ["controller.gain.input=visp"]),
         ("esm", ["controller.gain.kind=constant", "controller.gain.lam=0.5"]),
     ):
-        cfg = load_config(
-            None, [f"controller.law={law}", "scenario.roll_deg=120", "loop.threshold=1e-3", *extra]
-        )
+        cfg = load_config(None, [f"controller.law={law}", "scenario.roll_deg=120", "loop.threshold=1e-3", *extra])
         result, path = run_episode(cfg, d / f"{law}.mcap")
         assert result.converged and path is not None
         out[law] = path

@@ -4,19 +4,23 @@ name: table1
 title: "Table 1. Pure rotational error: ESM, SPJESM and SPJASM (Viper850 simulation)"
 description: |
   Simulated Viper850, 4-point square ±0.045 m, desired depth 1 m, dt 0.04 s, start rotated about the
-  optical axis. Saturation is OFF: the paper's ESM and SPJESM speeds (3739 rad/s, 1.69 rad/s) and
-  energies (9.272, 70.86, 2.515) are those of the unsaturated command; with ViSP's 0.7 rad/s
-  saturation the applied energy could never exceed 6 x 0.49. SPJASM's adaptive gain uses ViSP's
-  vpAdaptiveGain input (gain.input: visp), which reproduces the paper's SPJASM peaks (0.484 rad/s and
-  0.234 at 90°, 0.704 rad/s at 180°); see table1_gain_input.yaml for the other two inputs.
+  optical axis. Saturation ON, like ViSP's vpSimulatorViper850 that the paper used: the paper's speed
+  and energy columns (ESM 25.26 rad/s and 644 at 175°, SPJESM 1.69 rad/s, SPJASM 0.704 > 0.7 rad/s)
+  are the COMMANDED ones, which are the same with or without saturation (the peak is the first
+  command); they are compared with our commanded values, and what was sent is shown as "sent".
+  The unsaturated run: add `--set robot.saturate=false --out out/table1_unsaturated`.
+  SPJASM's adaptive gain uses ViSP's vpAdaptiveGain input (gain.input: visp), which reproduces the
+  paper's SPJASM peaks (0.484 rad/s and 0.234 at 90°, 0.704 rad/s at 180°); table1_gain_input.yaml
+  runs the other two inputs.
 base:
   driver: viper850-sim
-  robot: {saturate: false}
+  robot: {saturate: true}   # ViSP simulator: the whole q̇ scaled so every |q̇i| <= 0.7 rad/s
   loop: {max_iterations: 1000}
 grid:
   scenario.roll_deg: [90, 140, 165, 175, 180]
 thresholds: [5.0e-5]
-plots: none
+# Fig. 4 (ESM 180°), Fig. 5 (SPJASM 180°), Fig. 6 (140°, with the overlay of the three laws)
+plots: [esm_180, spjasm_180, esm_140, spjesm_140, spjasm_140]
 variants:
   - name: ESM λ=0.5
     id: esm

@@ -5,11 +5,11 @@
 name: table1_gain_input
 title: "Table 1 (SPJASM column) under the three readings of the adaptive gain's input x"
 description: |
-  Same scenario as table1.yaml (saturation off). Only gain.input changes. The paper's SPJASM
+  Same scenario as table1.yaml (saturation on). Only gain.input changes. The paper's SPJASM
   numbers are repeated for each reading.
 base:
   driver: viper850-sim
-  robot: {saturate: false}
+  robot: {saturate: true}   # ViSP simulator: the whole q̇ scaled so every |q̇i| <= 0.7 rad/s
   loop: {max_iterations: 1000}
   controller:
     law: spjasm

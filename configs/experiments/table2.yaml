@@ -4,13 +4,14 @@
 name: table2
 title: "Table 2. SPJESM (λ = 1) at 165°: roll sensitivity α × roll threshold ε"
 description: |
-  Saturation OFF: the paper's speeds (3.16, 2.35, 1.57 rad/s) are well above the simulator's
-  0.7 rad/s and its energies are their squares. The paper prints 5 of the 6 combinations
+  Saturation ON (ViSP simulator): the paper's speeds (3.16, 2.35, 1.57 rad/s) and energies are the
+  commanded ones; its roll-first counts barely move with α (56-62), as they do only when the roll
+  joint runs at the 0.7 rad/s limit (unsaturated, RFM time grows with α). The paper prints 5 of the 6 combinations
   (α = 0.75 only with ε = 45°); we run all 6. Claim under test: v·α is nearly constant
   (v = max |q̇6|), because in roll-first mode the command is −2λ J_sp⁺ e and J_sp scales with α.
 base:
   driver: viper850-sim
-  robot: {saturate: false}
+  robot: {saturate: true}   # ViSP simulator: the whole q̇ scaled so every |q̇i| <= 0.7 rad/s
   loop: {max_iterations: 1000}
   scenario: {roll_deg: 165}
   controller:

@@ -10,11 +10,11 @@ description: |
   Viper850's limits (hardware 120°, simulator 110°), so it stops at the joint limit — the row is
   kept to show it. The reachable reading, target 0.2 m farther (camera starts 0.2 m back), is the
   one compared with the paper. With no roll error SPJASM never enters roll-first mode and is the
-  adaptive ESM step for step. Gain input: ViSP's (as in table1.yaml). Saturation off (it does not
+  adaptive ESM step for step. Gain input: ViSP's (as in table1.yaml). Saturation on (it does not
   bind: every speed stays below 0.7 rad/s).
 base:
   driver: viper850-sim
-  robot: {saturate: false}
+  robot: {saturate: true}   # ViSP simulator: the whole q̇ scaled so every |q̇i| <= 0.7 rad/s
   loop: {max_iterations: 1000}
   scenario: {roll_deg: 0}
   controller:

@@ -6,10 +6,10 @@ description: |
   The goal of this task needs q2 ≈ −33.7°, q5 ≈ 114.8°, q6 ≈ −215.5° (SPEC §3): outside ViSP's
   simulator limits (q2 ≤ −40°, |q5| ≤ 110°, |q6| ≤ 184°), inside the Viper850's hardware limits.
   The feasible reading is the hardware limits (spjctl's default); the simulator-limit row is kept
-  to show that every law must stop there. Gain input ViSP's, saturation off (does not bind).
+  to show that every law must stop there. Gain input ViSP's, saturation on (does not bind).
 base:
   driver: viper850-sim
-  robot: {saturate: false}
+  robot: {saturate: true}   # ViSP simulator: the whole q̇ scaled so every |q̇i| <= 0.7 rad/s
   loop: {max_iterations: 1000}
   scenario: {roll_deg: 180, tilt_deg: 25}
   controller:

@@ -3,16 +3,18 @@
 name: table6
 title: "Table 6. MESM (λ = 0.5) vs SPJASM (α = 1, ε = 45°, adp (3, 0.3, 10))"
 description: |
-  MESM's T comes from the pose estimate (cv2.solvePnP on the image points). Saturation OFF: the
-  paper's MESM speeds (8.37, 25.26, 126.41 rad/s) and energies (70.86, 645, 16129) are unsaturated.
-  SPJASM as in table1.yaml (gain input ViSP's).
+  MESM's T comes from the pose estimate (cv2.solvePnP on the image points). Saturation ON (ViSP
+  simulator); the paper's MESM speeds (8.37, 25.26, 126.41 rad/s) and energies (70.86, 645, 16129)
+  are commanded values, compared with ours. SPJASM as in table1.yaml (gain input ViSP's).
 base:
   driver: viper850-sim
-  robot: {saturate: false}
+  robot: {saturate: true}   # ViSP simulator: the whole q̇ scaled so every |q̇i| <= 0.7 rad/s
   loop: {max_iterations: 1000}
 grid:
   scenario.roll_deg: [60, 90, 140, 165, 175, 179, 180]
 thresholds: [5.0e-5]
+# Fig. 10: SPJASM and MESM at 165° (panels and the overlay of energy and condition number)
+plots: [mesm_165, spjasm_165]
 variants:
   - name: MESM λ=0.5
     id: mesm

@@ -5,10 +5,10 @@ name: table7
 title: "Table 7 (SPJASM column). SPJASM α = 1, ε = 45°, adp (2.5, 0.25, 10)"
 description: |
   Only the SPJASM side of Table 7: AWPMJ is not defined in the paper (SPEC §5). Gain input ViSP's,
-  saturation off (does not bind).
+  saturation on (does not bind).
 base:
   driver: viper850-sim
-  robot: {saturate: false}
+  robot: {saturate: true}   # ViSP simulator: the whole q̇ scaled so every |q̇i| <= 0.7 rad/s
   loop: {max_iterations: 1000}
   controller:
     law: spjasm
