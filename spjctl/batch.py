@@ -42,7 +42,7 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import orjson
 import typer
@@ -116,7 +116,7 @@ class ExperimentSpec(_Model):
     zip: dict[str, list[Any]] = Field(default_factory=dict)
     cases: list[CaseSpec] = Field(default_factory=list)
     variants: list[VariantSpec] = Field(default_factory=list)
-    thresholds: list[float] = Field(default_factory=list)
+    thresholds: list[Annotated[float, Field(gt=0)]] = Field(default_factory=list)
     plots: str | list[str] = "none"
 
 

@@ -273,3 +273,27 @@ def test_set_overrides_every_episode_last(tmp_path: Path) -> None:
         load_experiment(p, ["robot.saturat=true"])
     with pytest.raises(ConfigError, match=r"--set robot\.saturate"):
         load_experiment(p, ["robot.saturate=[1, 2]"])
+
+
+def test_a_worker_that_dies_is_named_and_the_others_still_run(tmp_path: Path, monkeypatch) -> None:
+    """A segfaulting episode breaks the whole process pool; the batch reruns what is left one at a
+    time, so only the episode that kills its worker is marked crashed."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    import spjctl.parallel as parallel
+
+    real = parallel.run_item
+
+    def fake_run_items(items, workers=None):
+        items = list(items)
+        for it in items:
+            if it["id"] == "45":
+                raise BrokenProcessPool("worker died")
+            yield real(it)
+
+    monkeypatch.setattr(parallel, "run_items", fake_run_items)
+    p = write_exp(tmp_path, {"base": BASE, "grid": {"scenario.roll_deg": [30, 45, 60]}})
+    res = run_batch(load_experiment(p), tmp_path / "res", workers=2)
+    assert res.rows["30"]["reason"] == res.rows["60"]["reason"] == "converged"
+    assert res.rows["45"]["reason"] == "crashed" and res.infra_failures == ["45"]
+    assert [r["id"] for r in read_rows(tmp_path / "res" / "results.csv")] == ["30", "45", "60"]
