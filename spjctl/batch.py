@@ -786,24 +786,26 @@ def run_batch(
         if on_done is not None:
             on_done(row, len(res.ran), total)
 
-    pending = list(items)
-    while pending:
-        try:
-            for result in run_items(pending, workers):
-                take(result)
-        except BrokenProcessPool:
-            # A worker died (segfault, OOM): run what is left one at a time in fresh pools
-            # so the episode that kills its process is named and the others still run.
-            left = [it for it in pending if it["id"] not in res.rows]
-            for it in left:
-                try:
-                    for result in run_items([it], 2):
-                        take(result)
-                except BrokenProcessPool:
-                    take({"id": it["id"], "reason": "crashed", "detail": "worker process died", "log": it["log"]})
-        pending = [it for it in pending if it["id"] not in res.rows]
-    write_csv(csv_path, exp, res.rows)
-    _atomic_write(md_path, results_markdown(exp, res.rows, command))
+    try:
+        pending = list(items)
+        while pending:
+            try:
+                for result in run_items(pending, workers):
+                    take(result)
+            except BrokenProcessPool:
+                # A worker died (segfault, OOM): run what is left one at a time in fresh pools
+                # so the episode that kills its process is named and the others still run.
+                left = [it for it in pending if it["id"] not in res.rows]
+                for it in left:
+                    try:
+                        for result in run_items([it], 2):
+                            take(result)
+                    except BrokenProcessPool:
+                        take({"id": it["id"], "reason": "crashed", "detail": "worker process died", "log": it["log"]})
+            pending = [it for it in pending if it["id"] not in res.rows]
+    finally:  # also on Ctrl-C: what finished is tabulated ('not run' for the rest)
+        write_csv(csv_path, exp, res.rows)
+        _atomic_write(md_path, results_markdown(exp, res.rows, command))
     return res
 
 
