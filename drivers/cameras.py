@@ -30,6 +30,7 @@ class CameraReading:
     valid: bool = True
     reason: str = ""
     image: Array | None = None
+    corners_px: Array | None = None  # (k, 2) detected corners in pixels, s* order (rendered camera)
 
 
 class SimCamera(Protocol):

@@ -14,12 +14,15 @@ this chain (``python -m drivers.urdf_gen``; primitive shapes, no Kinova
 meshes), and the tests check its forward kinematics against :data:`CHAIN`.
 
 Joint angles q are the DH table's. Kinova's ROS URDF (its joint origins are
-quoted in SPEC) measures joints 1, 2, 4 and 6 the other way: the rotations
-agree exactly with q_dh = :data:`ROS_SIGN` * q_ros (mod 2 pi) and the ROS
-end-effector frame is e turned by Rz(-pi/2); the positions differ by
-millimetres because that URDF splits the wrist offset e2 between J2 and J5
-(:func:`from_ros_angles`, tested). The joint ranges below are symmetric about
-pi for the limited joints, so they read the same in both conventions.
+quoted in SPEC) measures joints 1, 2, 4 and 6 the other way (not only J1):
+the rotations agree exactly with q_dh = :data:`ROS_SIGN` * q_ros (mod 2 pi),
+the ROS end-effector frame being g turned by Rz(-pi/2), but that URDF puts
+the elbow offset on the other side of the arm (11.4 mm at J5 less 1.6 mm at
+J2, against e2 = 9.8 mm): positions differ by up to 22.8 mm
+(:func:`from_ros_angles`, tested). Which side the real arm has is for the
+real-robot adapter to settle; IBVS tolerates a centimetre of model error.
+The joint ranges of the limited joints are symmetric about pi, so they read
+the same in both conventions.
 
 Camera: the paper's hand-eye offset (x 2.6, y 7.5, z -11.8 mm) in the gripper
 frame g, camera axes = g axes (optical axis along the tool axis, out of the

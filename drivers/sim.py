@@ -146,6 +146,7 @@ class SimDriver:
             fMc_true=fMc,
             fMo_true=self.fMo,
             image=r.image,
+            corners_px=r.corners_px,
         )
 
     def eJe(self, q: Array) -> Array:
@@ -160,4 +161,7 @@ class SimDriver:
         pass  # kinematic simulation: nothing moves between writes
 
     def close(self) -> None:
+        close_camera = getattr(self.camera, "close", None)  # the rendered camera has its own client
+        if close_camera is not None:
+            close_camera()
         self.arm.close()

@@ -33,9 +33,12 @@ class GainConfig(_Model):
     lam_inf: float = Field(0.3, gt=0)
     slope0: float = Field(10.0, ge=0)
     #: Input x of (24): "feature_error" = |e|_inf (the paper's text),
-    #: "joint_command" = |J^+ e|_inf (closest to the paper's Table 1, default),
+    #: "joint_command" = |J^+ e|_inf of the task Jacobian in use,
     #: "visp" = ViSP's vpAdaptiveGain input, factor * |J^+ e|_inf (2|J_sm^+ e|_inf for ESM).
-    input: Literal["feature_error", "joint_command", "visp"] = "joint_command"
+    #: Default "visp": the paper's C++ code used vpAdaptiveGain, and only this reading
+    #: reproduces its SPJASM peak speeds and energies (0.484 rad/s, 0.234 at 90 deg;
+    #: 0.704 at 180 deg), see docs/RESULTS.md.
+    input: Literal["feature_error", "joint_command", "visp"] = "visp"
 
 
 class PartJacobianEntry(_Model):
@@ -149,6 +152,8 @@ class CameraConfig(_Model):
     #: Pose for switching and MESM: cv2.solvePnP on the image points, or the simulator's truth.
     pose_source: Literal["pnp", "truth"] = "pnp"
     # Rendered / OpenCV camera options.
+    #: Edge of the tag's black square (m); unset = 2 x target.half_size (the target's model
+    #: points are the tag corners), set = must agree with it for a camera that sees a tag.
     tag_size: float = Field(0.096, gt=0)
     min_decision_margin: float = Field(30.0, ge=0)
     hold_frames: int = Field(5, ge=0)
@@ -204,6 +209,18 @@ class RunConfig(_Model):
     safety: SafetyConfig = SafetyConfig()
     dry_run: bool = False
 
+    @model_validator(mode="after")
+    def _tag_size(self) -> RunConfig:
+        tag = 2.0 * self.target.half_size
+        if "tag_size" not in self.camera.model_fields_set:
+            self.camera.tag_size = tag  # follows the target unless given
+        elif self.camera.kind != "analytic" and abs(self.camera.tag_size - tag) > 1e-9:
+            raise ValueError(
+                f"camera.tag_size {self.camera.tag_size:g} m must equal 2 x target.half_size ({tag:g} m): "
+                "the target's model points are the tag's corners"
+            )
+        return self
+
 
 def _fmt_loc(loc: tuple[Any, ...]) -> str:
     return ".".join(str(p) for p in loc if not (isinstance(p, str) and p.startswith("function-")))
@@ -215,7 +232,9 @@ def format_validation_error(source: str, err: ValidationError) -> str:
     first = errs[0]
     loc = _fmt_loc(first["loc"]) or "(root)"
     msg = first["msg"]
-    if "input" in first and first["type"] not in ("missing", "extra_forbidden"):
+    if "input" in first and first["type"] not in ("missing", "extra_forbidden") and not isinstance(
+        first["input"], dict
+    ):  # a whole section as "input" says nothing (model-level checks name their fields)
         msg += f" (got {first['input']!r})"
     if first["type"] == "extra_forbidden":
         msg = "unknown field"

@@ -62,6 +62,7 @@ class Observation:
     fMc_true: Array | None = None
     fMo_true: Array | None = None
     image: Array | None = None  # grayscale frame, when the camera renders one
+    corners_px: Array | None = None  # detected corners (k, 2) in pixels, drawn on the logged frame
 
 
 @runtime_checkable

@@ -292,7 +292,7 @@ class McapRecorder:
             tfs = [_tf(t, "world", "camera", obs.fMc_true), _tf(t, "world", "target", obs.fMo_true)]
             self._add(T_TF, t, _dumps({"transforms": tfs}))
         if obs.image is not None and self.image_every and rec.k % self.image_every == 0:
-            self.image(t, obs.image)
+            self.image(t, obs.image, obs.corners_px)
         now = time.monotonic()
         if now - self._last_flush >= self.flush_period:
             self._w.flush()

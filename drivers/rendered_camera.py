@@ -1,0 +1,453 @@
+"""A rendered eye-in-hand camera: a tag36h11 AprilTag plate, TinyRenderer, pupil-apriltags.
+
+The sensing chain of the paper's real experiment (section IV-G), in simulation:
+
+1. Scene: a square plate carrying tag36h11 id 0 (official orientation) as a
+   textured quad with exact UVs, in a PyBullet DIRECT client of its own that
+   holds only the plate. An eye-in-hand camera never sees the arm carrying it,
+   and TinyRenderer's cost grows with what it draws, so the arm is left out
+   (:func:`bench_render` measures both).
+2. Image: ``pybullet.getCameraImage`` (ER_TINY_RENDERER, ambient light only)
+   with a view matrix from fMc (camera frame x right, y down, z forward;
+   OpenGL's eye frame is it turned pi about x) and a projection matrix from
+   the intrinsics (px, py, u0, v0, width, height). TinyRenderer samples pixel
+   column i at window x = i and returns rows top-down (row r samples window
+   y = H - 1 - r): :func:`projection_matrix` accounts for both (measured on the
+   edges of an untextured quad, tested). TinyRenderer does not anti-alias: an
+   edge within a few degrees of a pixel axis then carries no sub-pixel
+   position, and corners wander by 0.2 px as the camera moves 0.02 px, enough
+   to make the ill-conditioned task Jacobian chatter at convergence
+   (measured). A camera integrates light over each pixel, so the region that
+   holds the tag's black square is rendered :data:`SUPERSAMPLE` times finer and
+   area-averaged into a white frame (the plate's margin and the background
+   are white, so the frame equals a full-frame supersampled render; the
+   region comes from where the simulator knows the plate is, and nothing of
+   it reaches the detector). Corners then move smoothly to ~0.04 px.
+3. Detection: ``pupil_apriltags.Detector(families="tag36h11")`` at full
+   resolution finds the tag and its id, corners and decision margin. Its
+   pixel centres sit at +0.5 (subtracted). Corners come bottom-left,
+   bottom-right, top-right, top-left of the upright tag, i.e. tag-frame points
+   (-h, h), (h, h), (h, -h), (-h, -h); reversed they are the order of s*
+   (``spjctl.target.square_points``: (-h, -h), (h, -h), (h, h), (-h, h)). The
+   corners are refined by fitting a line to each edge of the black square
+   (:func:`refine_corners`; pupil's own refinement leaves 0.1 px steps).
+4. Reading: features = the 4 refined corners normalized with the intrinsics;
+   cMo = the tag pose from those corners (``cv2.solvePnP`` IPPE, as the
+   analytic camera; the tag frame, x right, y down, z into the tag, is the
+   target's object frame) or the simulator's truth with ``camera.pose_source:
+   truth``; depths = z of the 4 model points under cMo. pupil's own pose
+   (pose_R, pose_t) agrees within the tests' tolerance but comes from the
+   unrefined corners and prints "more than one new minima" on stdout near
+   fronto-parallel views. Named failures, never an exception:
+   ``tag_not_found``, ``tag_ambiguous`` (tag id 0 found more than once),
+   ``tag_low_margin`` (decision margin < ``camera.min_decision_margin``). The
+   loop holds for ``camera.hold_frames`` frames, then stops with
+   ``lost_target``.
+
+OpenCV's ``cv2.aruco`` DICT_APRILTAG_36h11 images decode to the same ids but
+are turned 180 deg against the official tags (and against pupil-apriltags'
+corner order); :func:`tag_image` turns them back, and the tests check the
+corner order and the pose.
+
+Tag size: the tag's black square is 2 x ``target.half_size`` (the target's
+model points are its corners); ``camera.tag_size`` must agree (validated by
+the config). The plate adds :data:`MARGIN_CELLS` white cells around it.
+``camera.noise_px`` applies to the analytic camera only.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from pupil_apriltags import Detector
+
+from drivers.cameras import CameraReading, Intrinsics, solve_pnp
+from spjctl.config import RunConfig
+from spjctl.geometry import homogeneous, inv_h, quaternion_from_matrix, rot_x
+from spjctl.target import project, square_points
+
+try:  # pybullet without its stderr banner, when the shared helper is there
+    from drivers._pybullet import pb
+except ImportError:  # pragma: no cover
+    import pybullet as pb
+
+Array = np.ndarray
+
+TAG_FAMILY = "tag36h11"
+TAG_ID = 0
+TAG_CELLS = 8  # black border + 6x6 data: the part whose edge is the tag size
+MARGIN_CELLS = 2  # white cells around the black square on the plate
+CELL_TEXELS = 64  # texture resolution: 64 texels a cell, far finer than a pixel
+SUPERSAMPLE = 3  # sub-pixels per pixel (each way) in the tag's region
+#: Cap on a region's rendered sub-pixels: TinyRenderer spends ~0.15 us on each covered one
+#: (measured), so a close tag gets fewer sub-pixels and a frame stays under ~25 ms.
+MAX_SUBPIXELS = 160_000
+ROI_MARGIN_PX = 8  # white kept around the black square in the fine region (edge fit reach + slack)
+NEAR, FAR = 0.01, 20.0  # clip planes (m)
+BACKGROUND = 255  # TinyRenderer's clear colour (white), also the plate's margin
+
+#: OpenGL eye frame (x right, y up, z backward) from the camera frame (x right, y down, z forward).
+_GL_FROM_CAM = homogeneous(rot_x(math.pi))
+
+
+def tag_image(tag_id: int = TAG_ID, cell_px: int = CELL_TEXELS, margin_cells: int = MARGIN_CELLS) -> Array:
+    """Official-orientation tag36h11 image (uint8), white margin included.
+
+    cv2.aruco's DICT_APRILTAG_36h11 marker is the official tag turned 180 deg,
+    so it is turned back here (checked against pupil-apriltags' corner order).
+    """
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+    marker = cv2.aruco.generateImageMarker(d, tag_id, TAG_CELLS * cell_px, borderBits=1)
+    marker = np.ascontiguousarray(np.rot90(marker, 2))
+    n = (TAG_CELLS + 2 * margin_cells) * cell_px
+    img = np.full((n, n), 255, dtype=np.uint8)
+    m = margin_cells * cell_px
+    img[m : m + marker.shape[0], m : m + marker.shape[1]] = marker
+    return img
+
+
+def projection_matrix(intr: Intrinsics, near: float = NEAR, far: float = FAR) -> Array:
+    """OpenGL projection (4x4, row-major) whose TinyRenderer image is the pin-hole K image.
+
+    With x_w = W (1 + x_ndc) / 2 and y_w = H (1 + y_ndc) / 2, pixel (u, v) of
+    the returned image samples x_w = u and y_w = H - 1 - v, so u = px X/Z + u0
+    needs x_ndc = 2 (px X/Z + u0) / W - 1, and v = py Y/Z + v0 needs
+    y_ndc = 1 - 2 (py Y/Z + v0 + 1) / H (eye coordinates: X = x_e, Y = -y_e, Z = -z_e).
+    """
+    W, H = float(intr.width), float(intr.height)
+    return np.array(
+        [
+            [2.0 * intr.px / W, 0.0, 1.0 - 2.0 * intr.u0 / W, 0.0],
+            [0.0, 2.0 * intr.py / H, 2.0 * (intr.v0 + 1.0) / H - 1.0, 0.0],
+            [0.0, 0.0, -(far + near) / (far - near), -2.0 * far * near / (far - near)],
+            [0.0, 0.0, -1.0, 0.0],
+        ]
+    )
+
+
+def region_intrinsics(intr: Intrinsics, x0: int, y0: int, w: int, h: int, S: int) -> Intrinsics:
+    """Intrinsics of pixels [x0, x0+w) x [y0, y0+h) rendered S times finer.
+
+    Sub-pixel i of the region has its centre at u = x0 - 1/2 + (i + 1/2)/S
+    (pixel centres at integers), so i = S (u - x0 + 1/2) - 1/2.
+    """
+    return Intrinsics(
+        S * intr.px,
+        S * intr.py,
+        S * (intr.u0 - x0 + 0.5) - 0.5,
+        S * (intr.v0 - y0 + 0.5) - 0.5,
+        S * w,
+        S * h,
+    )
+
+
+def _gl(M: Array) -> list[float]:
+    """Column-major flattening (PyBullet's matrix layout)."""
+    return [float(v) for v in np.asarray(M, dtype=float).T.reshape(-1)]
+
+
+class TagScene:
+    """A DIRECT PyBullet client holding only the tag plate at fMo."""
+
+    def __init__(self, tag_size: float, fMo: Array, tag_id: int = TAG_ID) -> None:
+        self.client = pb.connect(pb.DIRECT)
+        self.tag_size = tag_size
+        self.fMo = np.asarray(fMo, dtype=float)
+        half = 0.5 * tag_size * (TAG_CELLS + 2 * MARGIN_CELLS) / TAG_CELLS
+        # Quad in the object frame (z = 0), seen from z < 0 (the camera side).
+        # Texture row 0 (the tag's top) at y = -half, column 0 at x = -half;
+        # UV v runs up the image.
+        verts = [[-half, -half, 0.0], [half, -half, 0.0], [half, half, 0.0], [-half, half, 0.0]]
+        uvs = [[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]]
+        normals = [[0.0, 0.0, -1.0]] * 4
+        # TinyRenderer culls back faces: this winding faces the camera side (z < 0), and
+        # the back of the plate stays blank (drawing both windings doubles the cost).
+        indices = [0, 2, 1, 0, 3, 2]
+        vs = pb.createVisualShape(
+            pb.GEOM_MESH, vertices=verts, indices=indices, uvs=uvs, normals=normals, physicsClientId=self.client
+        )
+        self.body = pb.createMultiBody(
+            baseMass=0.0,
+            baseVisualShapeIndex=vs,
+            basePosition=[float(v) for v in self.fMo[:3, 3]],
+            baseOrientation=list(quaternion_from_matrix(self.fMo[:3, :3])),
+            physicsClientId=self.client,
+        )
+        with tempfile.TemporaryDirectory(prefix="spjctl-tag-") as tmp:
+            png = Path(tmp) / f"tag36h11_{tag_id:05d}.png"
+            cv2.imwrite(str(png), tag_image(tag_id))
+            tex = pb.loadTexture(str(png), physicsClientId=self.client)
+        pb.changeVisualShape(
+            self.body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=self.client
+        )
+
+    def render(self, fMc: Array, intr: Intrinsics) -> Array:
+        """Grayscale uint8 (H, W) image from camera pose fMc, one sample per pixel."""
+        _, _, rgba, _, _ = pb.getCameraImage(
+            intr.width,
+            intr.height,
+            viewMatrix=_gl(_GL_FROM_CAM @ inv_h(fMc)),
+            projectionMatrix=_gl(projection_matrix(intr)),
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
+            shadow=0,
+            lightAmbientCoeff=1.0,
+            lightDiffuseCoeff=0.0,
+            lightSpecularCoeff=0.0,
+            physicsClientId=self.client,
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(intr.height, intr.width, 4)[:, :, :3]
+        return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+    def tag_region(self, fMc: Array, intr: Intrinsics) -> tuple[int, int, int, int] | None:
+        """Pixel box (x0, y0, w, h) holding the black square, None if it is not wholly in front."""
+        cMo = inv_h(fMc) @ self.fMo
+        s, Z = project(cMo, square_points(0.5 * self.tag_size))
+        if np.any(Z <= 2.0 * NEAR):
+            return None
+        uv = intr.to_pixels(s)
+        lo = np.floor(uv.min(axis=0)) - ROI_MARGIN_PX
+        hi = np.ceil(uv.max(axis=0)) + ROI_MARGIN_PX + 1
+        x0, y0 = int(max(lo[0], 0)), int(max(lo[1], 0))
+        x1, y1 = int(min(hi[0], intr.width)), int(min(hi[1], intr.height))
+        if x1 <= x0 or y1 <= y0:
+            return 0, 0, 0, 0  # wholly outside the image: an empty frame
+        return x0, y0, x1 - x0, y1 - y0
+
+    def render_camera(self, fMc: Array, intr: Intrinsics, supersample: int = SUPERSAMPLE) -> Array:
+        """The camera's frame: the tag's region area-averaged from S x S sub-pixels, white elsewhere."""
+        roi = self.tag_region(fMc, intr) if supersample > 1 else None
+        if roi is None:  # part of the tag behind the camera (or no supersampling): plain render
+            return self.render(fMc, intr)
+        x0, y0, w, h = roi
+        frame = np.full((intr.height, intr.width), BACKGROUND, dtype=np.uint8)
+        if w == 0:
+            return frame
+        S = int(max(1, min(supersample, math.isqrt(MAX_SUBPIXELS // (w * h)))))
+        fine = self.render(fMc, region_intrinsics(intr, x0, y0, w, h, S))
+        frame[y0 : y0 + h, x0 : x0 + w] = cv2.resize(fine, (w, h), interpolation=cv2.INTER_AREA) if S > 1 else fine
+        return frame
+
+    def close(self) -> None:
+        if self.client >= 0 and pb.isConnected(self.client):
+            pb.disconnect(self.client)
+        self.client = -1
+
+
+def refine_corners(gray: Array, corners: Array, reach: float = 3.0, step: float = 0.25) -> Array | None:
+    """Corners of a dark quad on a bright surround, from a line fitted to each edge.
+
+    ``corners`` (4, 2) go around the quad. Along each edge (its ends left
+    out), the image is sampled (bilinear) on normals within ``reach`` px; the
+    edge point on each normal is the centroid of the dark-to-bright intensity
+    rise; a total-least-squares line goes through them, and adjacent lines meet
+    at the refined corners. None when an edge has too few points.
+    """
+    img = np.asarray(gray, dtype=np.float32)
+    c = np.asarray(corners, dtype=np.float64)
+    centre = c.mean(axis=0)
+    ks = np.arange(-reach, reach + 1e-9, step)
+    kc = 0.5 * (ks[1:] + ks[:-1])
+    lines: list[tuple[Array, Array]] = []
+    for i in range(4):
+        a, b = c[i], c[(i + 1) % 4]
+        length = float(np.linalg.norm(b - a))
+        if length < 4.0 * reach:
+            return None
+        d = (b - a) / length
+        n = np.array([-d[1], d[0]])
+        if n @ (0.5 * (a + b) - centre) < 0.0:
+            n = -n  # outward: dark inside, bright outside
+        m = max(8, min(200, int(length)))
+        end = min(0.45, (reach + 2.0) / length)  # keep clear of the other edges
+        t = np.linspace(end, 1.0 - end, m) * length
+        P = a[None, :] + t[:, None] * d[None, :]
+        S = P[:, None, :] + ks[None, :, None] * n[None, None, :]
+        prof = cv2.remap(
+            img, S[..., 0].astype(np.float32), S[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        ).astype(np.float64)
+        rise = np.clip(np.diff(prof, axis=1), 0.0, None)
+        w = rise.sum(axis=1)
+        ok = w > 1e-3 * max(float(w.max()), 1e-12)
+        if np.count_nonzero(ok) < 4:
+            return None
+        off = (rise[ok] @ kc) / w[ok]
+        pts = P[ok] + off[:, None] * n[None, :]
+        mu = pts.mean(axis=0)
+        _, _, vt = np.linalg.svd(pts - mu, full_matrices=False)
+        lines.append((mu, vt[0]))
+    out = np.empty((4, 2))
+    for i in range(4):
+        (p1, d1), (p2, d2) = lines[i - 1], lines[i]
+        A = np.column_stack((d1, -d2))
+        if abs(np.linalg.det(A)) < 1e-6:
+            return None
+        s = np.linalg.solve(A, p2 - p1)
+        out[i] = p1 + s[0] * d1
+    return out
+
+
+def tag_size_of(cfg: RunConfig) -> float:
+    """The tag's black-square edge: the target's model is its 4 corners."""
+    return 2.0 * cfg.target.half_size
+
+
+class TagDetector:
+    """pupil-apriltags detection of tag id 0 with refined corners in s* order (see the module docstring)."""
+
+    def __init__(self, min_decision_margin: float = 0.0) -> None:
+        self.min_margin = min_decision_margin
+        self.detector = Detector(families=TAG_FAMILY, quad_decimate=1.0, refine_edges=1)
+
+    def detect(self, gray: Array) -> tuple[str, Array | None, float]:
+        """(reason or "", corners (4, 2) in s* order and OpenCV pixels, decision margin)."""
+        dets = [d for d in self.detector.detect(gray) if d.tag_id == TAG_ID]
+        if not dets:
+            return "tag_not_found", None, math.nan
+        if len(dets) > 1:
+            return "tag_ambiguous", None, math.nan
+        d = dets[0]
+        corners = (np.asarray(d.corners, dtype=np.float64) - 0.5)[::-1].copy()
+        if d.decision_margin < self.min_margin:
+            return "tag_low_margin", corners, float(d.decision_margin)
+        fine = refine_corners(gray, corners)
+        # A refinement that moved a corner by more than a pixel fitted something else: keep pupil's.
+        if fine is not None and float(np.max(np.abs(fine - corners))) <= 1.0:
+            corners = fine
+        return "", corners, float(d.decision_margin)
+
+
+class RenderedCamera:
+    """SimCamera that renders the tag plate and detects it (see the module docstring).
+
+    ``client`` is the arm's PyBullet client; the plate is drawn in a client of
+    its own holding nothing else, so it is not used.
+    """
+
+    def __init__(self, client: int, fMo: Array, intrinsics: Intrinsics, cfg: RunConfig) -> None:
+        del client  # the camera's scene is its own client (plate only)
+        self.intr = intrinsics
+        self.tag_size = tag_size_of(cfg)
+        self.points_o = square_points(cfg.target.half_size)
+        self.pose_source = cfg.camera.pose_source
+        self.scene = TagScene(self.tag_size, fMo)
+        self.detector = TagDetector(cfg.camera.min_decision_margin)
+
+    def _invalid(self, reason: str, gray: Array, corners: Array | None = None) -> CameraReading:
+        k = self.points_o.shape[0]
+        return CameraReading(
+            np.full((k, 2), np.nan), np.full(k, np.nan), None, False, reason, image=gray, corners_px=corners
+        )
+
+    def image(self, fMc: Array) -> Array:
+        return self.scene.render_camera(fMc, self.intr)
+
+    def observe(self, fMc: Array, fMo: Array) -> CameraReading:
+        gray = self.image(fMc)
+        reason, corners, _ = self.detector.detect(gray)
+        if reason:
+            return self._invalid(reason, gray, corners)
+        assert corners is not None
+        if self.pose_source == "truth":
+            cMo: Array | None = inv_h(fMc) @ fMo
+        else:
+            cMo = solve_pnp(self.points_o, corners, self.intr.K)
+        if cMo is None:
+            return self._invalid("pose_failed", gray, corners)
+        s = self.intr.to_normalized(corners)
+        Z = self.points_o @ cMo[2, :3] + cMo[2, 3]
+        return CameraReading(s, Z, cMo, image=gray, corners_px=corners)
+
+    def close(self) -> None:
+        self.scene.close()
+
+    def __del__(self) -> None:  # a camera dropped without close() must not leak its client
+        scene = getattr(self, "scene", None)
+        if scene is not None:
+            try:
+                scene.close()
+            except Exception:  # interpreter shutdown
+                pass
+
+
+# ---------------------------------------------------------------------------
+# Speed (for ``spjctl bench``; no timed assertions in tests)
+
+
+def bench_rendered_loop(width: int, height: int, iterations: int, driver: str = "viper850-sim") -> float:
+    """Iterations per second of the servo loop with the rendered camera at width x height.
+
+    One episode of the default 180 deg case (``driver``'s defaults), recording
+    off, at most ``iterations`` steps; the rate counts the loop only (read:
+    render + detection, control, write), not building the driver. Take the
+    median over several calls.
+    """
+    from spjctl.config import load_config
+    from spjctl.driver import make_driver
+    from spjctl.loop import run_loop
+
+    cfg = load_config(
+        None,
+        [
+            f"driver={driver}",
+            "camera.kind=rendered",
+            f"camera.width={int(width)}",
+            f"camera.height={int(height)}",
+            "record.enabled=false",
+            f"loop.max_iterations={int(iterations)}",
+        ],
+    )
+    drv = make_driver(cfg)
+    count = 0
+
+    def tick(k: int, err: float) -> None:
+        nonlocal count
+        count += 1
+
+    try:
+        t0 = time.perf_counter()
+        run_loop(cfg, drv, None, tick)
+        elapsed = time.perf_counter() - t0
+    finally:
+        drv.close()
+    return count / elapsed if elapsed > 0 else math.nan
+
+
+def bench_render(width: int, height: int, frames: int = 30, with_arm: bool = False) -> dict[str, float]:
+    """Median ms per frame: rendering the camera's frame, and detecting + refining the tag.
+
+    The Viper850's 180 deg start (tag 0.09 m at 1 m). ``with_arm`` loads the
+    arm's URDF into the camera's client too, to measure what drawing it would cost.
+    """
+    from drivers.urdf_gen import URDF_DIR
+    from drivers.viper850 import CHAIN, EMC, INTRINSICS_640, Q0
+
+    sx, sy = width / 640.0, height / 480.0
+    px, py, u0, v0 = INTRINSICS_640
+    intr = Intrinsics(px * sx, py * sy, u0 * sx, v0 * sy, width, height)
+    fMc = CHAIN.fMe(Q0) @ EMC
+    fMo = fMc @ homogeneous(np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 0.0, 1.0]))
+    scene = TagScene(0.09, fMo)
+    if with_arm:
+        pb.loadURDF(str(URDF_DIR / "viper850.urdf"), useFixedBase=True, physicsClientId=scene.client)
+    det = TagDetector()
+    t_r, t_d = [], []
+    try:
+        for _ in range(frames):
+            t0 = time.perf_counter()
+            g = scene.render_camera(fMc, intr)
+            t1 = time.perf_counter()
+            det.detect(g)
+            t2 = time.perf_counter()
+            t_r.append(t1 - t0)
+            t_d.append(t2 - t1)
+    finally:
+        scene.close()
+    return {"render_ms": statistics.median(t_r) * 1e3, "detect_ms": statistics.median(t_d) * 1e3}
