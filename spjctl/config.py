@@ -33,12 +33,12 @@ class GainConfig(_Model):
     lam_inf: float = Field(0.3, gt=0)
     slope0: float = Field(10.0, ge=0)
     #: Input x of (24): "feature_error" = |e|_inf (the paper's text),
-    #: "joint_command" = |J^+ e|_inf of the task Jacobian in use,
-    #: "visp" = ViSP's vpAdaptiveGain input, factor * |J^+ e|_inf (2|J_sm^+ e|_inf for ESM).
-    #: Default "visp": the paper's C++ code used vpAdaptiveGain, and only this reading
-    #: reproduces its SPJASM peak speeds and energies (0.484 rad/s, 0.234 at 90 deg;
-    #: 0.704 at 180 deg), see docs/RESULTS.md.
-    input: Literal["feature_error", "joint_command", "visp"] = "visp"
+    #: "joint_command" = |J^+ e|_inf of the task Jacobian in use (default: the roll-first
+    #: iteration counts closest to the paper's Table 1, SPEC section 2),
+    #: "visp" = ViSP's vpAdaptiveGain input, factor * |J^+ e|_inf (2|J_sm^+ e|_inf for ESM);
+    #: the paper-table experiments use "visp": it reproduces the paper's peak speeds and
+    #: energies (docs/RESULTS.md).
+    input: Literal["feature_error", "joint_command", "visp"] = "joint_command"
 
 
 class PartJacobianEntry(_Model):
