@@ -297,5 +297,105 @@ def plot(
     plot_command(logs, out, label)
 
 
+@app.command()
+def bench(
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the results (with machine info) here")] = None,
+    repeat: Annotated[int, typer.Option("--repeat", "-r", min=3, help="repeats per measure (median)")] = 7,
+    only: Annotated[
+        str | None, typer.Option("--only", help="sections: steps,loop,rendered,episode,recording,replay,batch")
+    ] = None,
+    batch_episodes: Annotated[int, typer.Option("--batch-episodes", min=1)] = 16,
+    workers: Annotated[int | None, typer.Option("--workers", "-j", help="batch processes (default: all cores)")] = None,
+) -> None:
+    """Benchmark the control step (reference vs fast path), the loop, recording, replay and batches."""
+    from spjctl.bench import SECTIONS, render, run_bench
+
+    sections = [s.strip() for s in only.split(",") if s.strip()] if only else list(SECTIONS)
+    bad = [s for s in sections if s not in SECTIONS]
+    if bad:
+        raise fail_input(f"--only: unknown section {', '.join(bad)} (known: {', '.join(SECTIONS)})")
+    with console.status("benchmarking…") as status:
+        result = run_bench(sections, repeat, batch_episodes, workers, lambda s: status.update(f"benchmarking {s}…"))
+    for r in render(result):
+        console.print(r)
+    if json_path is not None:
+        import orjson
+
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_bytes(orjson.dumps(result, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
+        console.print(f"results: {json_path}")
+
+
+@app.command()
+def sweep(
+    spec: Annotated[Path | None, typer.Argument(help="sweep YAML (base, x, y, laws); options override it")] = None,
+    x: Annotated[str | None, typer.Option("--x", help="FIELD=start:stop:count or FIELD=a,b,c")] = None,
+    y: Annotated[str | None, typer.Option("--y", help="FIELD=start:stop:count or FIELD=a,b,c")] = None,
+    laws: Annotated[str | None, typer.Option("--laws", help="comma-separated presets (esm,spjesm,spjasm,…)")] = None,
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="base run config YAML")] = None,
+    set_: SetOpt = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="results folder")] = Path("out/sweep"),
+    workers: Annotated[int | None, typer.Option("--workers", "-j", help="processes (default: all cores)")] = None,
+    scheduler: Annotated[
+        str | None, typer.Option("--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster")
+    ] = None,
+    record: Annotated[bool, typer.Option("--record", help="write one MCAP per episode (off by default)")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="describe the sweep and exit")] = False,
+    replot_: Annotated[bool, typer.Option("--replot", help="only redraw the PNGs of the sweep in --out")] = False,
+) -> None:
+    """Convergence-basin map: one episode per (law, x, y); CSV + heat-map PNGs."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from spjctl.sweep import SweepError, describe, load_sweep, replot, run_sweep, sweep_yaml
+
+    if replot_:
+        try:
+            pngs = replot(out)
+        except (SweepError, ConfigError) as exc:
+            raise fail_input(str(exc)) from None
+        console.print(f"plots: {len(pngs)} PNGs in {out}")
+        return
+    try:
+        sw = load_sweep(spec, x, y, laws, config, set_ or [])
+    except (SweepError, ConfigError) as exc:
+        raise fail_input(str(exc)) from None
+    sw.record = record
+    console.print(describe(sw))
+    if dry_run:
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.yaml").write_text(sweep_yaml(sw))
+    progress = Progress(
+        TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("{task.fields[last]}"),
+        console=err_console,
+    )
+    with progress:
+        task = progress.add_task("sweep", total=sw.size, last="")
+        try:
+            summary = run_sweep(
+                sw, out, workers, scheduler, lambda n, r: progress.update(task, completed=n, last=str(r["reason"]))
+            )
+        except SweepError as exc:
+            raise fail_input(str(exc)) from None
+    t = Table(title=f"sweep: {summary.episodes} episodes in {summary.seconds:.1f} s ({summary.executor})")
+    for c in ("law", "converged", "median iterations", "max |q̇| cmd", "max retreat (conv.)", "failures"):
+        t.add_column(c, justify="left" if c in ("law", "failures") else "right")
+    for r in summary.per_law:
+        fails = ", ".join(f"{k} {v}" for k, v in r["failures"].items()) or "-"
+        t.add_row(
+            r["law"],
+            f"{r['converged']}/{r['episodes']}",
+            f"{r['median_iterations']:.0f}" if r["converged"] else "-",
+            f"{r['max_qdot_cmd']:.3g} rad/s",
+            f"{r['max_retreat_mm_converged']:.3f} mm" if r["converged"] else "-",
+            fails,
+        )
+    console.print(t)
+    console.print(
+        f"peak RSS: main {summary.peak_rss_main_mb:.0f} MB, largest worker {summary.peak_rss_worker_mb:.0f} MB"
+    )
+    console.print(f"results: {summary.csv}; plots: {out}/overview.png and {len(summary.pngs) - 1} per law × metric")
+
+
 def main() -> None:  # pragma: no cover
     sys.exit(app())

@@ -55,7 +55,7 @@ from numpy.linalg import LinAlgError
 
 from spjctl import laws
 from spjctl.controller import SIGMA_FULL, SIGMA_RFM, ControlOutput
-from spjctl.geometry import roll_error
+from spjctl.geometry import inv_h, roll_error, twist_transform
 
 if TYPE_CHECKING:
     from spjctl.controller import Controller
@@ -66,10 +66,17 @@ try:  # the gufunc np.linalg.svd(a, full_matrices=False) calls (NumPy >= 1.25 an
     from numpy.linalg import _umath_linalg
 
     _SVD_S = _umath_linalg.svd_s
+    _INV = _umath_linalg.inv
 except (ImportError, AttributeError):  # pragma: no cover - older/other NumPy: the public wrapper
+    _INV = None
 
     def _SVD_S(a: Array) -> tuple[Array, Array, Array]:
         return np.linalg.svd(a, full_matrices=False)
+
+
+def _inv(T: Array) -> Array:
+    """np.linalg.inv through its gufunc (same bits); singular T gives inf/nan, not an error."""
+    return _INV(T) if _INV is not None else np.linalg.inv(T)
 
 
 def svd_reduced(J: Array) -> tuple[Array, Array, Array]:
@@ -79,10 +86,21 @@ def svd_reduced(J: Array) -> tuple[Array, Array, Array]:
     Inf entry ``dgesdd`` does not return (measured: ``np.linalg.svd`` of an 8x6
     matrix with one Inf hangs), and NaN gives the wrapper's "SVD did not converge".
     """
-    if not math.isfinite(J.sum()):
+    # Sum of the entries as one BLAS dot (cheaper than J.sum()'s reduction): Inf/NaN propagate.
+    if not math.isfinite(J.reshape(-1).dot(_ones(J.size))):
         raise LinAlgError("SVD did not converge (non-finite task Jacobian)")
     U, sv, Vt = _SVD_S(J)
     return U, sv, Vt
+
+
+_ONES: dict[int, Array] = {}
+
+
+def _ones(n: int) -> Array:
+    v = _ONES.get(n)
+    if v is None:
+        v = _ONES[n] = np.ones(n)
+    return v
 
 
 def pinv_matrix(J: Array, rcond: float = laws.PINV_RCOND) -> tuple[Array, int, float]:
@@ -177,6 +195,7 @@ class FastStep:
         self.LsVe = self.L_star.dot(self.cVe)
         self.J_p = np.ascontiguousarray(ctrl.J_p)
         self.cdMo = ctrl.cdMo
+        self.cdMo_inv = inv_h(ctrl.cdMo)
         cdR = ctrl.cdMo[:3, :3]
         # delta = atan2(R[1,0], R[0,0]) of cdR cR^T; with cdR = I (cdMo = T(0, 0, Z*), the
         # usual target) that is atan2(cR[0,1], cR[0,0]) exactly (products by 1 and 0 are exact).
@@ -280,9 +299,10 @@ class FastStep:
         elif law == "mesm":
             if cMo is None:
                 raise ValueError("MESM needs a pose estimate (camera gave none)")
-            T = laws.mesm_T(self.cdMo, cMo)
+            # T of (16) as laws.mesm_T builds it, with inv_h(cdMo) cached (same bits).
+            T = twist_transform(cMo @ self.cdMo_inv)
             L = np.array(interaction_rows(sl, zl)).reshape(2 * self.k, 6)
-            J = (L + self.L_star @ np.linalg.inv(T)) @ self.cVe @ eJe
+            J = (L + self.L_star.dot(_inv(T))).dot(self.cVe).dot(eJe)
             qdot, lam, cond, rank = self._full(J, e, err_inf, 2.0)
         else:  # pragma: no cover - the config's Literal forbids it
             raise ValueError(f"unknown law {law}")

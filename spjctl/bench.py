@@ -1,0 +1,619 @@
+"""``spjctl bench``: reproducible timings of the control step, the loop, recording, replay, batches.
+
+Every figure is the median of several repeats (the machine is shared and
+noisy; the minimum is reported beside it), each repeat long enough to hide the
+timer (timeit-style autorange). Results go to a rich table and, with
+``--json``, to a file with the machine (CPU, cores, load average) and the
+versions that shaped them. Nothing here is asserted: targets are printed next
+to the numbers (issue 7: SPJASM roll-first step <= 9 us and a full ESM/SPJASM
+step <= 18 us against ViSP's C++ 9.1 us; 180 deg episode <= 50 ms; recording
+< 10 % of a loop iteration; rendered loop >= 20 it/s at 640x480).
+
+This is a CLI-edge module: drivers come from the registry
+(:func:`spjctl.driver.make_driver`), never imported by name, so core modules
+still never import a driver.
+"""
+
+from __future__ import annotations
+
+import gc
+import importlib
+import math
+import os
+import platform
+import statistics
+import subprocess
+import tempfile
+import time
+import timeit
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spjctl.config import RunConfig, load_config
+
+#: ViSP 3.7.1 vpServo::computeControlLaw (4 points, MEAN, pinv, gain) on this machine (SPEC section 5).
+VISP_STEP_US = 9.1
+
+TARGETS = {
+    "spj_rfm_step_us": 9.0,
+    "full_step_us": 18.0,
+    "episode_ms": 50.0,
+    "recording_fraction": 0.10,
+    "rendered_640_its": 20.0,
+}
+
+#: The laws of one control step: (label, config overrides, forced switching mode or None).
+STEP_LAWS: list[tuple[str, list[str], int | None]] = [
+    ("esm", ["controller.law=esm", "controller.gain.kind=constant", "controller.gain.lam=0.5"], None),
+    ("mjp", ["controller.law=mjp", "controller.gain.kind=constant", "controller.gain.lam=0.5"], None),
+    ("mesm", ["controller.law=mesm", "controller.gain.kind=constant", "controller.gain.lam=0.5"], None),
+    ("jpc_current", ["controller.law=jpc_current", "controller.gain.kind=constant", "controller.gain.lam=0.5"], None),
+    ("jpc_desired", ["controller.law=jpc_desired", "controller.gain.kind=constant", "controller.gain.lam=0.5"], None),
+    ("spj (RFM)", ["controller.law=spjasm"], 2),
+    ("spjasm (full)", ["controller.law=spjasm"], 1),
+]
+
+ROBOTS = (("viper850", "viper850-sim"), ("jaco2", "jaco2-sim"))
+
+SECTIONS = ("steps", "loop", "rendered", "episode", "recording", "replay", "batch")
+
+
+# -- timing ------------------------------------------------------------------------------------
+
+
+def measure(fn: Callable[[], object], repeat: int = 7, min_time: float = 0.05) -> dict[str, float]:
+    """Median and minimum seconds per call of ``fn`` over ``repeat`` timeit repeats.
+
+    Each repeat runs ``number`` calls, ``number`` chosen (autorange) so a repeat
+    lasts at least ``min_time``. GC is off during a repeat, as in timeit.
+    """
+    timer = timeit.Timer(fn)
+    number = 1
+    while True:
+        if timer.timeit(number) >= min_time / 4 or number >= 1 << 20:
+            break
+        number *= 4
+    while timer.timeit(number) < min_time and number < 1 << 22:
+        number *= 2
+    runs = [t / number for t in timer.repeat(repeat=repeat, number=number)]
+    return {"median": statistics.median(runs), "min": min(runs), "repeats": repeat, "number": number}
+
+
+def measure_runs(fn: Callable[[], float], repeat: int) -> dict[str, float]:
+    """Median and minimum of ``repeat`` values returned by ``fn`` (each one whole run)."""
+    vals = []
+    for _ in range(repeat):
+        gc.collect()
+        vals.append(fn())
+    return {"median": statistics.median(vals), "min": min(vals), "max": max(vals), "repeats": repeat}
+
+
+# -- machine -----------------------------------------------------------------------------------
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        )
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def machine_info() -> dict[str, Any]:
+    from spjctl.recording import versions
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    info: dict[str, Any] = {
+        "cpu": _cpu_model(),
+        "cores": cores,
+        "machine": platform.machine(),
+        "system": f"{platform.system()} {platform.release()}",
+        "python": platform.python_version(),
+        "versions": versions(),
+        "git_commit": _git_commit(),
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    try:
+        import cv2
+
+        info["versions"]["cv2"] = cv2.__version__
+    except ImportError:  # pragma: no cover
+        pass
+    if hasattr(os, "getloadavg"):
+        info["load_average_start"] = list(os.getloadavg())
+    return info
+
+
+# -- pieces ------------------------------------------------------------------------------------
+
+
+def _config(driver: str, extra: list[str]) -> RunConfig:
+    return load_config(None, [f"driver={driver}", "record.enabled=false", *extra])
+
+
+def driver_available(name: str) -> bool:
+    from spjctl.driver import available_drivers
+
+    return name in available_drivers()
+
+
+def bench_steps(repeat: int, roll_deg: float = 140.0) -> list[dict[str, Any]]:
+    """One Controller.step per law, reference (spjctl.laws) vs fast path, on a real 4-point state.
+
+    The state is the first observation of a ``roll_deg`` scenario on each arm;
+    the switching laws are held in the mode named (latched switching keeps it).
+    """
+    from spjctl.controller import SIGMA_FULL, SIGMA_RFM
+    from spjctl.driver import make_driver
+    from spjctl.loop import build_controller
+    from spjctl.target import Target
+
+    rows: list[dict[str, Any]] = []
+    for robot, drv_name in ROBOTS:
+        if not driver_available(drv_name):
+            rows.append({"robot": robot, "skipped": f"driver {drv_name} is not installed"})
+            continue
+        for label, extra, mode in STEP_LAWS:
+            cfg = _config(drv_name, [f"scenario.roll_deg={roll_deg}", *extra])
+            drv = make_driver(cfg)
+            try:
+                obs = drv.read()
+                eJe = drv.eJe(obs.q)
+                target = Target(cfg)
+                ref_cfg = cfg.model_copy(
+                    update={"controller": cfg.controller.model_copy(update={"fast_path": False})}
+                )
+                fast = build_controller(cfg, drv, target)
+                ref = build_controller(ref_cfg, drv, target)
+            finally:
+                drv.close()
+            timings = {}
+            outs = {}
+            for name, ctrl in (("reference", ref), ("fast", fast)):
+                if mode is not None:
+                    ctrl.sigma = mode  # latched: stays in this mode at this state
+                outs[name] = ctrl.step(obs.s, obs.Z, obs.cMo, eJe)
+                assert mode is None or outs[name].sigma == mode
+                timings[name] = measure(
+                    lambda c=ctrl, o=obs, J=eJe: c.step(o.s, o.Z, o.cMo, J), repeat
+                )
+            diff = float(np.max(np.abs(outs["fast"].qdot - outs["reference"].qdot)))
+            fast_us = timings["fast"]["median"] * 1e6
+            rows.append(
+                {
+                    "robot": robot,
+                    "n_joints": int(eJe.shape[1]),
+                    "law": label,
+                    "mode": {SIGMA_RFM: "rfm", SIGMA_FULL: "full"}.get(outs["fast"].sigma, "law"),
+                    "reference_us": timings["reference"]["median"] * 1e6,
+                    "reference_min_us": timings["reference"]["min"] * 1e6,
+                    "fast_us": fast_us,
+                    "fast_min_us": timings["fast"]["min"] * 1e6,
+                    "speedup": timings["reference"]["median"] / timings["fast"]["median"],
+                    "ratio_to_visp": fast_us / VISP_STEP_US,
+                    "max_abs_diff": diff,
+                    "cond": outs["fast"].cond,
+                }
+            )
+    return rows
+
+
+def _episode_cfg(extra: list[str] | None = None) -> RunConfig:
+    return _config("viper850-sim", list(extra or []))
+
+
+def _timed_loop(cfg: RunConfig, sink_factory: Callable[[], Any] | None = None) -> tuple[float, int, float]:
+    """(seconds in run_loop, iterations, seconds of the whole episode incl. driver and sink)."""
+    from spjctl.driver import make_driver
+    from spjctl.loop import run_loop
+
+    t0 = time.perf_counter()
+    drv = make_driver(cfg)
+    sink = sink_factory() if sink_factory else None
+    try:
+        t1 = time.perf_counter()
+        res = run_loop(cfg, drv, sink)
+        t2 = time.perf_counter()
+    finally:
+        if sink is not None:
+            sink.close()
+        drv.close()
+    t3 = time.perf_counter()
+    return t2 - t1, res.metrics.iterations, t3 - t0
+
+
+def loop_breakdown(repeat: int) -> dict[str, float]:
+    """Microseconds of each call one loop iteration makes, at the 180 deg start state."""
+    from spjctl.driver import make_driver
+    from spjctl.laws import saturate
+    from spjctl.loop import _finite, build_controller
+    from spjctl.metrics import MetricsAccumulator
+    from spjctl.safety import Supervisor
+    from spjctl.sink import NullSink
+    from spjctl.target import Target
+
+    cfg = _episode_cfg()
+    drv = make_driver(cfg)
+    try:
+        target = Target(cfg)
+        obs = drv.read()
+        eJe = drv.eJe(obs.q)
+        fast = build_controller(cfg, drv, target)
+        ref = build_controller(
+            cfg.model_copy(update={"controller": cfg.controller.model_copy(update={"fast_path": False})}),
+            drv,
+            target,
+        )
+        acc = MetricsAccumulator(target.cdMo, cfg.loop.coarse_threshold)
+        out = fast.step(obs.s, obs.Z, obs.cMo, eJe)
+        qmax = drv.info.qdot_max
+        q = obs.q.copy()
+        zero = np.zeros_like(q)
+        guard = Supervisor(cfg, drv, NullSink())
+        info = drv.info
+
+        def limit_check() -> object:  # the loop's own joint-limit look-ahead
+            q_next = obs.q + out.qdot * cfg.loop.dt
+            return np.flatnonzero((q_next < info.q_min) | (q_next > info.q_max))
+
+        parts: dict[str, Callable[[], object]] = {
+            "driver.read (PyBullet link pose + camera + solvePnP)": drv.read,
+            "driver.eJe (DH kinematics)": lambda: drv.eJe(q),
+            "controller.step (fast path)": lambda: fast.step(obs.s, obs.Z, obs.cMo, eJe),
+            "controller.step (reference)": lambda: ref.step(obs.s, obs.Z, obs.cMo, eJe),
+            "metrics.observe_pose": lambda: acc.observe_pose(obs.cMo_true),
+            "metrics.step": lambda: acc.step(out.sigma, out.err_norm, out.cond, out.qdot, out.qdot, False),
+            "loop._finite(q, s, Z, cMo)": lambda: _finite(obs.q, obs.s, obs.Z, obs.cMo),
+            "laws.saturate": lambda: saturate(out.qdot, qmax),
+            "safety.limit (Supervisor)": lambda: guard.limit(out.qdot, obs),
+            "safety.begin (Supervisor)": lambda: guard.begin(0),
+            "loop joint-limit look-ahead": limit_check,
+            "driver.write (6 resetJointState)": lambda: _write_back(drv, q, zero),
+        }
+        return {name: measure(fn, max(3, repeat // 2), 0.03)["median"] * 1e6 for name, fn in parts.items()}
+    finally:
+        drv.close()
+
+
+def _write_back(drv: Any, q: np.ndarray, zero: np.ndarray) -> None:
+    drv.q = q  # keep the simulated arm where it is (write integrates q + 0 dt)
+    drv.write(zero)
+
+
+def bench_loop(repeat: int) -> dict[str, Any]:
+    """One loop iteration with the analytic camera: a whole 180 deg episode / its iterations."""
+    cfg = _episode_cfg()
+    _timed_loop(cfg)  # warm-up (imports, caches)
+    per_it: list[float] = []
+    iters = 0
+
+    def one() -> float:
+        nonlocal iters
+        loop_s, iters, _ = _timed_loop(cfg)
+        per_it.append(loop_s / iters)
+        return loop_s / iters
+
+    stats = measure_runs(one, repeat)
+    return {
+        "iteration_us": stats["median"] * 1e6,
+        "iteration_min_us": stats["min"] * 1e6,
+        "iterations_per_episode": iters,
+        "repeats": repeat,
+        "breakdown_us": loop_breakdown(repeat),
+    }
+
+
+def _rendered_module() -> Any | None:
+    """The rendered camera's module beside the simulated drivers (found through the registry)."""
+    from spjctl.driver import load_driver_factory
+
+    try:
+        factory = load_driver_factory("viper850-sim")
+        pkg = factory.__module__.rsplit(".", 1)[0]
+        return importlib.import_module(f"{pkg}.rendered_camera")
+    except Exception:
+        return None
+
+
+def bench_rendered(repeat: int, iterations: int = 40) -> dict[str, Any]:
+    mod = _rendered_module()
+    fn = getattr(mod, "bench_rendered_loop", None) if mod is not None else None
+    if fn is None:
+        return {"skipped": "drivers.rendered_camera.bench_rendered_loop is not available"}
+    out: dict[str, Any] = {"iterations_per_call": iterations}
+    for w, h in ((640, 480), (320, 240)):
+        stats = measure_runs(lambda w=w, h=h: float(fn(w, h, iterations)), max(3, repeat // 2))
+        out[f"{w}x{h}"] = {"iterations_per_s": stats["median"], "min": stats["min"], "max": stats["max"]}
+    return out
+
+
+def bench_episode(repeat: int) -> dict[str, Any]:
+    """The whole 180 deg Viper850 episode, analytic camera, recording off."""
+    from spjctl.runner import run_episode
+
+    cfg = _episode_cfg()
+    run_episode(cfg)
+    loops: list[float] = []
+
+    def whole() -> float:
+        t0 = time.perf_counter()
+        res, _ = run_episode(cfg)
+        assert res.converged
+        return time.perf_counter() - t0
+
+    def loop_only() -> float:
+        s, _, _ = _timed_loop(cfg)
+        loops.append(s)
+        return s
+
+    w = measure_runs(whole, repeat)
+    lo = measure_runs(loop_only, repeat)
+    return {
+        "episode_ms": w["median"] * 1e3,
+        "episode_min_ms": w["min"] * 1e3,
+        "loop_only_ms": lo["median"] * 1e3,
+        "loop_only_min_ms": lo["min"] * 1e3,
+        "repeats": repeat,
+    }
+
+
+def bench_recording(repeat: int) -> dict[str, Any]:
+    """Recording overhead per iteration: McapRecorder vs NullSink on the same 180 deg loop."""
+    from spjctl.recording import McapRecorder
+    from spjctl.sink import NullSink
+
+    cfg = _episode_cfg()
+    with tempfile.TemporaryDirectory() as tmp:
+        from spjctl.driver import make_driver
+
+        info = make_driver(cfg)
+        drv_info = info.info
+        info.close()
+        path = Path(tmp) / "bench.mcap"
+
+        class _Null(NullSink):
+            def close(self) -> None:
+                pass
+
+        def null() -> float:
+            s, n, _ = _timed_loop(cfg, _Null)
+            return s / n
+
+        def rec() -> float:
+            s, n, _ = _timed_loop(cfg, lambda: McapRecorder(path, cfg, drv_info))
+            return s / n
+
+        def open_close() -> float:
+            t0 = time.perf_counter()
+            McapRecorder(path, cfg, drv_info).close()
+            return time.perf_counter() - t0
+
+        rec()
+        # Interleave so drifting machine load hits both alike.
+        nulls, recs = [], []
+        for _ in range(repeat):
+            nulls.append(null())
+            recs.append(rec())
+        size = path.stat().st_size
+        oc = measure_runs(open_close, repeat)
+    n_med, r_med = statistics.median(nulls), statistics.median(recs)
+    over = r_med - n_med
+    return {
+        "iteration_null_us": n_med * 1e6,
+        "iteration_recording_us": r_med * 1e6,
+        "overhead_us": over * 1e6,
+        "overhead_fraction": over / n_med,
+        "open_close_ms": oc["median"] * 1e3,
+        "log_bytes": size,
+        "repeats": repeat,
+    }
+
+
+def bench_replay(repeat: int) -> dict[str, Any]:
+    """Open-loop replay (spjctl.replay.replay) of a recorded 180 deg run: iterations per second."""
+    from spjctl.replay import replay
+    from spjctl.runner import run_episode
+
+    cfg = _episode_cfg(["record.enabled=true"])
+    with tempfile.TemporaryDirectory() as tmp:
+        _, path = run_episode(cfg, Path(tmp) / "replay.mcap")
+        assert path is not None
+        steps = 0
+
+        def one() -> float:
+            nonlocal steps
+            t0 = time.perf_counter()
+            rep = replay(path)
+            dt = time.perf_counter() - t0
+            steps = rep.steps
+            assert rep.ok, "replay mismatch"
+            return rep.steps / dt
+
+        stats = measure_runs(one, repeat)
+    return {"iterations_per_s": stats["median"], "min": stats["min"], "steps": steps, "repeats": repeat}
+
+
+def bench_batch(episodes: int, workers: int | None) -> dict[str, Any]:
+    """Episodes per second through spjctl.parallel.run_items (process pool, recording off)."""
+    from spjctl.config import config_to_dict
+    from spjctl.parallel import default_workers, run_items
+
+    workers = workers or default_workers()
+    rolls = np.linspace(90.0, 180.0, episodes)
+    items = [
+        {"id": i, "config": config_to_dict(_episode_cfg([f"scenario.roll_deg={r:.6g}"]))}
+        for i, r in enumerate(rolls)
+    ]
+    t0 = time.perf_counter()
+    n = ok = 0
+    for res in run_items(items, workers):
+        n += 1
+        ok += res.get("reason") == "converged"
+    dt = time.perf_counter() - t0
+    return {"episodes": n, "converged": ok, "workers": workers, "seconds": dt, "episodes_per_s": n / dt}
+
+
+# -- driver ------------------------------------------------------------------------------------
+
+
+def run_bench(
+    sections: list[str] | None = None,
+    repeat: int = 7,
+    batch_episodes: int = 16,
+    workers: int | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Run the chosen sections; returns the JSON-able result."""
+    sections = list(sections or SECTIONS)
+    unknown = [s for s in sections if s not in SECTIONS]
+    if unknown:
+        raise ValueError(f"unknown bench section(s) {', '.join(unknown)}; known: {', '.join(SECTIONS)}")
+    result: dict[str, Any] = {"machine": machine_info(), "visp_step_us": VISP_STEP_US, "targets": TARGETS}
+    result["settings"] = {"repeat": repeat, "sections": sections, "batch_episodes": batch_episodes}
+    runners: dict[str, Callable[[], Any]] = {
+        "steps": lambda: bench_steps(repeat),
+        "loop": lambda: bench_loop(repeat),
+        "rendered": lambda: bench_rendered(repeat),
+        "episode": lambda: bench_episode(repeat),
+        "recording": lambda: bench_recording(repeat),
+        "replay": lambda: bench_replay(max(3, repeat // 2)),
+        "batch": lambda: bench_batch(batch_episodes, workers),
+    }
+    t0 = time.perf_counter()
+    for s in sections:
+        if progress:
+            progress(s)
+        result[s] = runners[s]()
+    result["seconds"] = time.perf_counter() - t0
+    if hasattr(os, "getloadavg"):
+        result["machine"]["load_average_end"] = list(os.getloadavg())
+    return result
+
+
+def _fmt(v: float | None, spec: str = ".3g") -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+
+def _mark(ok: bool) -> str:
+    return "[green]✓[/]" if ok else "[red]✗[/]"
+
+
+def render(result: dict[str, Any]) -> list[Any]:
+    """Rich renderables of a bench result."""
+    from rich.table import Table
+
+    out: list[Any] = []
+    m = result["machine"]
+    out.append(
+        f"[bold]spjctl bench[/] · {m['cpu']} · {m['cores']} cores · Python {m['python']} · "
+        f"numpy {m['versions'].get('numpy')} · load {', '.join(f'{x:.2f}' for x in m.get('load_average_start', []))}"
+        f" · median of {result['settings']['repeat']} repeats"
+    )
+    if "steps" in result:
+        for robot, _ in ROBOTS:
+            rows = [r for r in result["steps"] if r["robot"] == robot]
+            skipped = [r for r in rows if "skipped" in r]
+            if skipped:
+                out.append(f"[yellow]{robot}: skipped ({skipped[0]['skipped']})[/]")
+                continue
+            if not rows:
+                continue
+            t = Table(title=f"{robot} ({rows[0]['n_joints']} joints): one control step, 4 points "
+                      f"(µs, median; ViSP C++ {VISP_STEP_US} µs)")
+            for c in ("law", "mode", "reference", "fast", "speed-up", "× ViSP", "max |Δq̇|", "target"):
+                t.add_column(c, justify="left" if c in ("law", "mode") else "right")
+            for r in rows:
+                tgt = ""
+                if robot == "viper850" and r["law"] == "spj (RFM)":
+                    tgt = f"≤ {TARGETS['spj_rfm_step_us']:g} {_mark(r['fast_us'] <= TARGETS['spj_rfm_step_us'])}"
+                elif robot == "viper850" and r["law"] in ("esm", "spjasm (full)"):
+                    tgt = f"≤ {TARGETS['full_step_us']:g} {_mark(r['fast_us'] <= TARGETS['full_step_us'])}"
+                t.add_row(
+                    r["law"],
+                    r["mode"],
+                    f"{r['reference_us']:.1f}",
+                    f"{r['fast_us']:.1f}",
+                    f"{r['speedup']:.1f}×",
+                    f"{r['ratio_to_visp']:.2f}",
+                    f"{r['max_abs_diff']:.0e}",
+                    tgt,
+                )
+            out.append(t)
+    t = Table(title="loop, episode, recording, replay, batch (median)")
+    t.add_column("measure")
+    t.add_column("value", justify="right")
+    t.add_column("target", justify="right")
+    if "loop" in result:
+        lp = result["loop"]
+        t.add_row(
+            "loop iteration, analytic camera (180° run / iterations)",
+            f"{lp['iteration_us']:.0f} µs ({lp['iterations_per_episode']} it)",
+            "",
+        )
+    if "rendered" in result:
+        rd = result["rendered"]
+        if "skipped" in rd:
+            t.add_row("loop iteration, rendered camera", f"[yellow]skipped: {rd['skipped']}[/]", "")
+        else:
+            for res in ("640x480", "320x240"):
+                v = rd[res]["iterations_per_s"]
+                tgt = f"≥ 20 {_mark(v >= 20)}" if res == "640x480" else ""
+                t.add_row(f"loop rate, rendered camera {res}", f"{v:.1f} it/s ({1e3 / v:.1f} ms/it)", tgt)
+    if "episode" in result:
+        ep = result["episode"]
+        ok = ep["episode_ms"] <= TARGETS["episode_ms"]
+        t.add_row("180° Viper850 episode (driver + loop, no log)", f"{ep['episode_ms']:.1f} ms",
+                  f"≤ 50 ms {_mark(ok)}")
+        t.add_row("  of which run_loop", f"{ep['loop_only_ms']:.1f} ms", "")
+    if "recording" in result:
+        rc = result["recording"]
+        ok = rc["overhead_fraction"] < TARGETS["recording_fraction"]
+        t.add_row(
+            "recording cost per iteration (MCAP vs NullSink)",
+            f"{rc['overhead_us']:.0f} µs = {100 * rc['overhead_fraction']:.1f} % of {rc['iteration_null_us']:.0f} µs",
+            f"< 10 % {_mark(ok)}",
+        )
+        t.add_row("  recorder open + finalize", f"{rc['open_close_ms']:.1f} ms", "")
+    if "replay" in result:
+        rp = result["replay"]
+        t.add_row("replay (incl. reading the log)", f"{rp['iterations_per_s']:.0f} it/s", "")
+    if "batch" in result:
+        b = result["batch"]
+        t.add_row(
+            f"batch (run_items, {b['workers']} workers, {b['episodes']} episodes)",
+            f"{b['episodes_per_s']:.1f} episodes/s",
+            "",
+        )
+    if t.row_count:
+        out.append(t)
+    if "loop" in result:
+        bd = result["loop"]["breakdown_us"]
+        bt = Table(title="where one loop iteration goes (µs per call, median, 180° start state)")
+        bt.add_column("call")
+        bt.add_column("µs", justify="right")
+        for k, v in bd.items():
+            bt.add_row(k, f"{v:.1f}")
+        parts = sum(v for k, v in bd.items() if "reference" not in k)
+        bt.add_row("[dim]sum of the parts (fast step)[/]", f"[dim]{parts:.0f}[/]")
+        bt.add_row("[dim]measured iteration[/]", f"[dim]{result['loop']['iteration_us']:.0f}[/]")
+        out.append(bt)
+    return out

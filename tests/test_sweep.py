@@ -1,0 +1,163 @@
+"""spjctl sweep: axes, law presets, bad input before any episode, a real small sweep, CSV order, PNGs."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from spjctl.config import validate
+from spjctl.sweep import (
+    CSV_FIELDS,
+    LAW_PRESETS,
+    SweepError,
+    load_sweep,
+    parse_axis,
+    parse_values,
+    replot,
+    run_sweep,
+)
+
+ROOT = Path(__file__).parent.parent
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+#: A small real sweep: exact 0 deg (already at the goal), 90 deg, exact 180 deg (ESM's equilibrium).
+SMALL = ("scenario.roll_deg=0,90,180", "scenario.tilt_deg=0,5", "esm,spjesm,spjasm", ["loop.max_iterations=600"])
+
+
+def small_sweep():
+    x, y, laws, sets = SMALL
+    return load_sweep(None, x, y, laws, None, sets)
+
+
+def test_axis_values_inclusive_linspace_lists_and_errors() -> None:
+    assert parse_values("0:180:19", "x") == tuple(float(v) for v in range(0, 181, 10))
+    assert parse_values("0:40:9", "y")[1] == 5.0
+    assert parse_values("1,2.5,4", "x") == (1.0, 2.5, 4.0)
+    assert parse_values([3, 4], "x") == (3.0, 4.0)
+    assert parse_axis("scenario.tilt_deg=7", "--y").values == (7.0,)
+    for bad in ("0:10", "a:b:3", "0:1:0", "x,y", ""):
+        with pytest.raises(SweepError):
+            parse_values(bad, "--x")
+    with pytest.raises(SweepError, match="FIELD="):
+        parse_axis("scenario.roll_deg", "--x")
+
+
+def test_law_presets_are_the_papers_table_1_settings() -> None:
+    sw = small_sweep()
+    cfgs = {law.name: validate(sw.config_dict(law, 140.0, 5.0), "t") for law in sw.laws}
+    esm, spjesm, spjasm = cfgs["esm"].controller, cfgs["spjesm"].controller, cfgs["spjasm"].controller
+    assert esm.law == "esm" and esm.gain.kind == "constant" and esm.gain.lam == 0.5
+    assert spjesm.law == "spjesm" and spjesm.gain.lam == 0.5 and spjesm.alpha == 0.75
+    assert spjasm.law == "spjasm" and (spjasm.gain.lam0, spjasm.gain.lam_inf, spjasm.gain.slope0) == (3.0, 0.3, 10.0)
+    assert spjasm.alpha == 1.0 and spjasm.epsilon_deg == 45.0
+    for c in cfgs.values():  # the axes and the base --set reach every episode; no MCAP by default
+        assert c.scenario.roll_deg == 140.0 and c.scenario.tilt_deg == 5.0
+        assert c.loop.max_iterations == 600 and c.record.enabled is False
+    assert set(LAW_PRESETS) >= {"esm", "spjesm", "spjasm", "mesm", "mjp"}
+    assert sw.size == 18 and sw.cell(sw.index(2, 1, 1)) == (2, 1, 1)
+
+
+def test_bad_input_fails_before_any_episode(tmp_path: Path) -> None:
+    with pytest.raises(SweepError, match=r"scenario\.rol_deg"):
+        load_sweep(None, "scenario.rol_deg=0:180:3", "scenario.tilt_deg=0", "esm", None, [])
+    with pytest.raises(SweepError, match=r"unknown law 'ems'.*esm"):
+        load_sweep(None, "scenario.roll_deg=0", "scenario.tilt_deg=0", "ems", None, [])
+    with pytest.raises(SweepError, match="same field"):
+        load_sweep(None, "scenario.roll_deg=0", "scenario.roll_deg=1", "esm", None, [])
+    spec = tmp_path / "bad.yaml"
+    spec.write_text("x: {field: scenario.roll_deg, values: [0, 90]}\ny: {field: target.half_size, values: [-1]}\n")
+    with pytest.raises(SweepError, match=r"bad.yaml.*target.half_size"):
+        load_sweep(spec, None, None, None, None, [])
+    # The command line: one line naming the field, exit 2, nothing written.
+    out = tmp_path / "out"
+    r = subprocess.run(
+        [sys.executable, "-m", "spjctl", "sweep", "--x", "scenario.roll_deg=0:180:3", "--y",
+         "controller.gain.lam=abc", "--laws", "esm", "--out", str(out)],
+        capture_output=True, text=True, cwd=ROOT, timeout=120,
+    )
+    assert r.returncode == 2, r.stderr
+    assert "controller.gain.lam" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def small_result(tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("sweep")
+    sw = small_sweep()
+    seen: list[int] = []
+    summary = run_sweep(sw, out, workers=2, on_result=lambda n, r: seen.append(int(r["id"])))
+    return sw, summary, seen, out
+
+
+def test_small_sweep_outcomes_and_grid_order(small_result) -> None:
+    _, summary, seen, out = small_result
+    rows = read_rows(summary.csv)
+    assert list(rows[0]) == CSV_FIELDS
+    assert [int(r["index"]) for r in rows] == list(range(18))  # grid order, whatever the finishing order
+    assert sorted(seen) == list(range(18)) and summary.episodes == 18
+    assert not (out / "results.partial.csv").exists()
+    cell = {(r["law"], float(r["x"]), float(r["y"])): r for r in rows}
+    for law in ("esm", "spjesm", "spjasm"):
+        # At 0 deg, 0 tilt the start is the goal: e = 0, converged on the first step.
+        r = cell[(law, 0.0, 0.0)]
+        assert r["reason"] == "converged" and r["iterations"] == "1"
+        assert cell[(law, 90.0, 0.0)]["converged"] == "1"
+    # Exact 180 deg is an equilibrium of ESM (symmetric error, ~0 command): it never converges,
+    # while the roll-first laws leave it deterministically (tie break) and converge.
+    esm180 = cell[("esm", 180.0, 0.0)]
+    assert esm180["reason"] == "budget" and float(esm180["max_qdot_cmd"]) < 1e-6
+    for law in ("spjesm", "spjasm"):
+        r = cell[(law, 180.0, 0.0)]
+        assert r["reason"] == "converged" and int(r["rfm_iterations"]) > 0 and float(r["retreat_mm"]) < 1.0
+    conv = {p["law"]: p["converged"] for p in summary.per_law}
+    assert conv == {"esm": 5, "spjesm": 6, "spjasm": 6}
+
+
+def test_small_sweep_writes_a_png_per_law_and_metric(small_result) -> None:
+    summary = small_result[1]
+    names = sorted(p.name for p in summary.pngs)
+    expected = sorted([f"{law}_{m}.png" for law in ("esm", "spjesm", "spjasm")
+                       for m in ("outcome", "iterations", "max_qdot", "retreat")] + ["overview.png"])
+    assert names == expected
+    for p in summary.pngs:
+        assert p.read_bytes()[:8] == PNG_MAGIC and p.stat().st_size > 5000
+    assert summary.peak_rss_main_mb < 1024 and summary.peak_rss_worker_mb < 1024
+
+
+def test_replot_from_the_csv(small_result, tmp_path: Path) -> None:
+    from spjctl.sweep import sweep_yaml
+
+    sw, summary, _, out = small_result
+    (out / "sweep.yaml").write_text(sweep_yaml(sw))
+    before = {p.name: p.stat().st_mtime_ns for p in summary.pngs}
+    pngs = replot(out)
+    assert sorted(p.name for p in pngs) == sorted(before)
+    with pytest.raises(SweepError, match="not found"):
+        replot(tmp_path)
+
+
+def test_sweep_yaml_file_and_custom_law(tmp_path: Path) -> None:
+    spec = tmp_path / "s.yaml"
+    spec.write_text(
+        "base: {loop: {max_iterations: 50}}\n"
+        "x: {field: scenario.roll_deg, values: '120:160:3'}\n"
+        "y: {field: scenario.translation, values: [0]}\n"
+        "laws: [spjasm, {name: spjasm60, set: {controller.epsilon_deg: 60}}]\n"
+    )
+    with pytest.raises(SweepError):  # translation is a 3-vector: a number is the wrong type
+        load_sweep(spec, None, None, None, None, [])
+    sw = load_sweep(spec, None, "scenario.tilt_deg=0", None, None, [])
+    assert [lw.name for lw in sw.laws] == ["spjasm", "spjasm60"]
+    assert np.allclose(sw.x.values, [120, 140, 160])
+    assert validate(sw.config_dict(sw.laws[1], 140.0, 0.0), "t").controller.epsilon_deg == 60.0
+    assert validate(sw.config_dict(sw.laws[1], 140.0, 0.0), "t").loop.max_iterations == 50

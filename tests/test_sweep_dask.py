@@ -1,0 +1,50 @@
+"""The Dask executor of spjctl sweep on a LocalCluster gives the same CSV as local worker processes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("dask.distributed", reason="the dask extra is not installed (pip install -e '.[dask]')")
+
+from spjctl.sweep import SweepError, load_sweep, run_items_dask, run_sweep
+
+
+def tiny():
+    return load_sweep(
+        None, "scenario.roll_deg=0,150,180", "scenario.tilt_deg=0,5", "esm,spjasm", None, ["loop.max_iterations=400"]
+    )
+
+
+def test_dask_local_cluster_gives_the_same_csv_as_processes(tmp_path: Path) -> None:
+    local = run_sweep(tiny(), tmp_path / "local", workers=2, plots=False)
+    dask = run_sweep(tiny(), tmp_path / "dask", workers=2, scheduler="local", plots=False)
+    assert dask.executor.startswith("dask") and dask.episodes == local.episodes == 12
+    a, b = local.csv.read_bytes(), dask.csv.read_bytes()
+    assert a.count(b"\n") == 13
+    assert a == b
+
+
+def test_dask_streams_with_a_bounded_window() -> None:
+    """Items are pulled lazily: never more than 2 x threads ahead of the results."""
+    sw = tiny()
+    pulled = 0
+
+    def items():
+        nonlocal pulled
+        for it in sw.items():
+            pulled += 1
+            yield it
+
+    ahead = []
+    done = 0
+    for _ in run_items_dask(items(), "local", workers=1):
+        done += 1
+        ahead.append(pulled - done)
+    assert done == sw.size and max(ahead) <= 2
+
+
+def test_unreachable_scheduler_is_a_clear_error() -> None:
+    with pytest.raises(SweepError, match="cannot connect"):
+        list(run_items_dask(iter(tiny().items()), "tcp://127.0.0.1:9", workers=1))
