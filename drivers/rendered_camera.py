@@ -4,9 +4,12 @@ The sensing chain of the paper's real experiment (section IV-G), in simulation:
 
 1. Scene: a square plate carrying tag36h11 id 0 (official orientation) as a
    textured quad with exact UVs, in a PyBullet DIRECT client of its own that
-   holds only the plate. An eye-in-hand camera never sees the arm carrying it,
-   and TinyRenderer's cost grows with what it draws, so the arm is left out
-   (:func:`bench_render` measures both).
+   holds only the plate: an eye-in-hand camera never sees the arm carrying
+   it, so the same camera serves both simulated arms. (Measured with
+   :func:`bench_render`: the Viper850's shapes, behind the camera, cost
+   TinyRenderer nothing visible, 14.1 vs 12.3 ms a plain 640x480 frame;
+   what costs is each covered pixel, ~0.15 us, and the clearing of the
+   frame, ~10 ms at 640x480.)
 2. Image: ``pybullet.getCameraImage`` (ER_TINY_RENDERER, ambient light only)
    with a view matrix from fMc (camera frame x right, y down, z forward;
    OpenGL's eye frame is it turned pi about x) and a projection matrix from
@@ -15,14 +18,16 @@ The sensing chain of the paper's real experiment (section IV-G), in simulation:
    y = H - 1 - r): :func:`projection_matrix` accounts for both (measured on the
    edges of an untextured quad, tested). TinyRenderer does not anti-alias: an
    edge within a few degrees of a pixel axis then carries no sub-pixel
-   position, and corners wander by 0.2 px as the camera moves 0.02 px, enough
-   to make the ill-conditioned task Jacobian chatter at convergence
-   (measured). A camera integrates light over each pixel, so the region that
-   holds the tag's black square is rendered :data:`SUPERSAMPLE` times finer and
-   area-averaged into a white frame (the plate's margin and the background
-   are white, so the frame equals a full-frame supersampled render; the
-   region comes from where the simulator knows the plate is, and nothing of
-   it reaches the detector). Corners then move smoothly to ~0.04 px.
+   position, and corners jump by up to 0.2 px between camera positions
+   0.05 px apart, enough to make the ill-conditioned task Jacobian chatter at
+   convergence (|e|_2 stalled at 2e-3, measured). A camera integrates light
+   over each pixel, so the region that holds the tag's black square is
+   rendered up to :data:`SUPERSAMPLE` times finer each way (fewer when the tag
+   is large: :data:`MAX_SUBPIXELS`) and area-averaged into a white frame (the
+   plate's margin and the background are white, so the frame equals a
+   full-frame supersampled render; the region comes from where the simulator
+   knows the plate is, and nothing of it reaches the detector). Corner
+   errors are then 0.04-0.15 px (3 / 2 sub-pixels) and the stall 2-6e-4.
 3. Detection: ``pupil_apriltags.Detector(families="tag36h11")`` at full
    resolution finds the tag and its id, corners and decision margin. Its
    pixel centres sit at +0.5 (subtracted). Corners come bottom-left,
@@ -32,17 +37,20 @@ The sensing chain of the paper's real experiment (section IV-G), in simulation:
    corners are refined by fitting a line to each edge of the black square
    (:func:`refine_corners`; pupil's own refinement leaves 0.1 px steps).
 4. Reading: features = the 4 refined corners normalized with the intrinsics;
-   cMo = the tag pose from those corners (``cv2.solvePnP`` IPPE, as the
-   analytic camera; the tag frame, x right, y down, z into the tag, is the
-   target's object frame) or the simulator's truth with ``camera.pose_source:
-   truth``; depths = z of the 4 model points under cMo. pupil's own pose
-   (pose_R, pose_t) agrees within the tests' tolerance but comes from the
-   unrefined corners and prints "more than one new minima" on stdout near
-   fronto-parallel views. Named failures, never an exception:
-   ``tag_not_found``, ``tag_ambiguous`` (tag id 0 found more than once),
-   ``tag_low_margin`` (decision margin < ``camera.min_decision_margin``). The
-   loop holds for ``camera.hold_frames`` frames, then stops with
-   ``lost_target``.
+   cMo = the tag pose from those corners by ``cv2.solvePnP`` SQPnP (the tag
+   frame, x right, y down, z into the tag, is the target's object frame), or
+   the simulator's truth with ``camera.pose_source: truth``; depths = z of the
+   4 model points under cMo. Near fronto-parallel views a tag's tilt barely
+   shows (1 deg moves the corners 0.04 px at the Tables 8-9 start at 320x240),
+   and the estimators differ there (rendered test poses, worst rotation error
+   at 640x480 / 320x240): SQPnP 0.6 / 0.6 deg, IPPE (the analytic camera's
+   solver) 2.3 / 4.9 deg, pupil's own pose_R/pose_t (from its unrefined
+   corners, and printing "more than one new minima" on stdout) 1.1 / 2.6 deg.
+   The roll delta used for switching is well determined either way. Named
+   failures, never an exception: ``tag_not_found``, ``tag_ambiguous`` (tag id
+   0 found more than once), ``tag_low_margin`` (decision margin <
+   ``camera.min_decision_margin``), ``pose_failed``. The loop holds for
+   ``camera.hold_frames`` frames, then stops with ``lost_target``.
 
 OpenCV's ``cv2.aruco`` DICT_APRILTAG_36h11 images decode to the same ids but
 are turned 180 deg against the official tags (and against pupil-apriltags'
@@ -61,6 +69,7 @@ import math
 import statistics
 import tempfile
 import time
+import weakref
 from pathlib import Path
 
 import cv2
@@ -183,9 +192,7 @@ class TagScene:
             png = Path(tmp) / f"tag36h11_{tag_id:05d}.png"
             cv2.imwrite(str(png), tag_image(tag_id))
             tex = pb.loadTexture(str(png), physicsClientId=self.client)
-        pb.changeVisualShape(
-            self.body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=self.client
-        )
+        pb.changeVisualShape(self.body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=self.client)
 
     def render(self, fMc: Array, intr: Intrinsics) -> Array:
         """Grayscale uint8 (H, W) image from camera pose fMc, one sample per pixel."""
@@ -270,7 +277,10 @@ def refine_corners(gray: Array, corners: Array, reach: float = 3.0, step: float 
         P = a[None, :] + t[:, None] * d[None, :]
         S = P[:, None, :] + ks[None, :, None] * n[None, None, :]
         prof = cv2.remap(
-            img, S[..., 0].astype(np.float32), S[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+            img,
+            S[..., 0].astype(np.float32),
+            S[..., 1].astype(np.float32),
+            cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_REPLICATE,
         ).astype(np.float64)
         rise = np.clip(np.diff(prof, axis=1), 0.0, None)
@@ -294,9 +304,40 @@ def refine_corners(gray: Array, corners: Array, reach: float = 3.0, step: float 
     return out
 
 
+def tag_pose(points_o: Array, corners_px: Array, K: Array) -> Array | None:
+    """cMo from the 4 corners by SQPnP (see the module docstring), IPPE if SQPnP fails."""
+    ok, rvec, tvec = cv2.solvePnP(
+        points_o.astype(np.float64), corners_px.astype(np.float64), K, None, flags=cv2.SOLVEPNP_SQPNP
+    )
+    if ok and np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec)):
+        return homogeneous(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
+    return solve_pnp(points_o, corners_px, K)
+
+
 def tag_size_of(cfg: RunConfig) -> float:
     """The tag's black-square edge: the target's model is its 4 corners."""
     return 2.0 * cfg.target.half_size
+
+
+def _free_detector(det: Detector) -> None:
+    """Free a pupil-apriltags Detector in the safe order, then disarm its ``__del__``.
+
+    pupil-apriltags 1.0.4's ``__del__`` destroys the tag families before the
+    detector, whose destruction then reads them (use after free): intermittent
+    segfaults when a Detector is collected (pupil-labs/apriltags#46; seen here
+    in the test suite). The detector goes first, as in AprilTag's own example.
+    """
+    ptr = getattr(det, "tag_detector_ptr", None)
+    if ptr is None:
+        return
+    det.tag_detector_ptr = None
+    det.libc.apriltag_detector_destroy.restype = None
+    det.libc.apriltag_detector_destroy(ptr)
+    for family, tf in det.tag_families.items():
+        destroy = getattr(det.libc, f"{family}_destroy")
+        destroy.restype = None
+        destroy(tf)
+    det.tag_families = {}
 
 
 class TagDetector:
@@ -305,6 +346,11 @@ class TagDetector:
     def __init__(self, min_decision_margin: float = 0.0) -> None:
         self.min_margin = min_decision_margin
         self.detector = Detector(families=TAG_FAMILY, quad_decimate=1.0, refine_edges=1)
+        # On collection or at exit, whichever comes first, before pupil's own __del__.
+        self._finalizer = weakref.finalize(self, _free_detector, self.detector)
+
+    def close(self) -> None:
+        self._finalizer()
 
     def detect(self, gray: Array) -> tuple[str, Array | None, float]:
         """(reason or "", corners (4, 2) in s* order and OpenCV pixels, decision margin)."""
@@ -358,7 +404,7 @@ class RenderedCamera:
         if self.pose_source == "truth":
             cMo: Array | None = inv_h(fMc) @ fMo
         else:
-            cMo = solve_pnp(self.points_o, corners, self.intr.K)
+            cMo = tag_pose(self.points_o, corners, self.intr.K)
         if cMo is None:
             return self._invalid("pose_failed", gray, corners)
         s = self.intr.to_normalized(corners)
@@ -367,6 +413,7 @@ class RenderedCamera:
 
     def close(self) -> None:
         self.scene.close()
+        self.detector.close()
 
     def __del__(self) -> None:  # a camera dropped without close() must not leak its client
         scene = getattr(self, "scene", None)
@@ -385,9 +432,9 @@ def bench_rendered_loop(width: int, height: int, iterations: int, driver: str = 
     """Iterations per second of the servo loop with the rendered camera at width x height.
 
     One episode of the default 180 deg case (``driver``'s defaults), recording
-    off, at most ``iterations`` steps; the rate counts the loop only (read:
-    render + detection, control, write), not building the driver. Take the
-    median over several calls.
+    off, ``iterations`` steps; the rate counts the loop only (read: render +
+    detection, control, write), not building the driver. Take the median over
+    several calls.
     """
     from spjctl.config import load_config
     from spjctl.driver import make_driver
@@ -401,6 +448,7 @@ def bench_rendered_loop(width: int, height: int, iterations: int, driver: str = 
             f"camera.width={int(width)}",
             f"camera.height={int(height)}",
             "record.enabled=false",
+            "loop.threshold=1e-12",  # run all the iterations asked for
             f"loop.max_iterations={int(iterations)}",
         ],
     )
@@ -436,7 +484,9 @@ def bench_render(width: int, height: int, frames: int = 30, with_arm: bool = Fal
     fMo = fMc @ homogeneous(np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 0.0, 1.0]))
     scene = TagScene(0.09, fMo)
     if with_arm:
-        pb.loadURDF(str(URDF_DIR / "viper850.urdf"), useFixedBase=True, physicsClientId=scene.client)
+        arm = pb.loadURDF(str(URDF_DIR / "viper850.urdf"), useFixedBase=True, physicsClientId=scene.client)
+        for j, qj in enumerate(Q0):
+            pb.resetJointState(arm, j, float(qj), physicsClientId=scene.client)
     det = TagDetector()
     t_r, t_d = [], []
     try:
@@ -450,4 +500,5 @@ def bench_render(width: int, height: int, frames: int = 30, with_arm: bool = Fal
             t_d.append(t2 - t1)
     finally:
         scene.close()
+        det.close()
     return {"render_ms": statistics.median(t_r) * 1e3, "detect_ms": statistics.median(t_d) * 1e3}
