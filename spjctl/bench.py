@@ -58,7 +58,7 @@ STEP_LAWS: list[tuple[str, list[str], int | None]] = [
 
 ROBOTS = (("viper850", "viper850-sim"), ("jaco2", "jaco2-sim"))
 
-SECTIONS = ("steps", "loop", "rendered", "episode", "recording", "replay", "batch")
+SECTIONS = ("steps", "pinv", "loop", "rendered", "episode", "recording", "replay", "batch")
 
 
 # -- timing ------------------------------------------------------------------------------------
@@ -472,6 +472,101 @@ def bench_batch(episodes: int, workers: int | None) -> dict[str, Any]:
     return {"episodes": n, "converged": ok, "workers": workers, "seconds": dt, "episodes_per_s": n / dt}
 
 
+def _exact_lstsq(J: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """u = (J^T J)^-1 J^T e in exact rational arithmetic (full-rank J): the oracle for accuracy."""
+    from fractions import Fraction
+
+    A = [[Fraction(v) for v in row] for row in J.tolist()]
+    b = [Fraction(v) for v in e.tolist()]
+    n = J.shape[1]
+    M = [[sum(A[k][i] * A[k][j] for k in range(len(A))) for j in range(n)] for i in range(n)]
+    r = [sum(A[k][i] * b[k] for k in range(len(A))) for i in range(n)]
+    for c in range(n):  # Gauss-Jordan, exact
+        p = next(i for i in range(c, n) if M[i][c] != 0)
+        M[c], M[p], r[c], r[p] = M[p], M[c], r[p], r[c]
+        inv = 1 / M[c][c]
+        M[c] = [v * inv for v in M[c]]
+        r[c] *= inv
+        for i in range(n):
+            if i != c and M[i][c] != 0:
+                f = M[i][c]
+                M[i] = [a - f * b_ for a, b_ in zip(M[i], M[c], strict=True)]
+                r[i] -= f * r[c]
+    return np.array([float(v) for v in r])
+
+
+def bench_pinv(repeat: int) -> list[dict[str, Any]]:
+    """Accuracy and cost of pseudo-inverse choices on ESM task Jacobians J_sm (8x6) near 180 deg.
+
+    Error: max over the states of |u - u_exact| / |u_exact|, u = J^+ e, u_exact in exact
+    rational arithmetic; "vs reference" is the same against laws.pinv's bits.
+    """
+    from spjctl import fastpath, laws
+    from spjctl.driver import make_driver
+    from spjctl.target import Target
+
+    states = []
+    for roll in (140.0, 175.0, 179.0, 179.9):
+        cfg = _config("viper850-sim", [f"scenario.roll_deg={roll}"])
+        drv = make_driver(cfg)
+        try:
+            obs = drv.read()
+            eJe = drv.eJe(obs.q)
+            t = Target(cfg)
+            from spjctl.geometry import inv_h, twist_transform
+
+            cVe = twist_transform(inv_h(drv.info.eMc))
+        finally:
+            drv.close()
+        L = laws.interaction_matrix(obs.s, obs.Z)
+        Ls = laws.interaction_matrix(t.s_star, t.Z_star)
+        J = laws.mean_jacobian(L, Ls, cVe, eJe)
+        e = laws.feature_error(obs.s, t.s_star)
+        states.append((roll, J, e, _exact_lstsq(J, e)))
+
+    def eigh_u(J: np.ndarray, e: np.ndarray) -> np.ndarray:
+        w, V = np.linalg.eigh(J.T @ J)
+        keep = w > (laws.PINV_RCOND**2) * w[-1]
+        return (V[:, keep] / w[keep]) @ (V[:, keep].T @ (J.T @ e))
+
+    def qr_u(J: np.ndarray, e: np.ndarray) -> np.ndarray:
+        Q, R = np.linalg.qr(J)
+        return np.linalg.solve(R, Q.T @ e)
+
+    def svd_reordered(J: np.ndarray, e: np.ndarray) -> np.ndarray:
+        U, sv, Vt = np.linalg.svd(J, full_matrices=False)
+        return Vt.T @ ((U.T @ e) / sv)
+
+    methods: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
+        "laws.pinv (SVD gesdd, (V/σ)Uᵀ then ·e) = reference": lambda J, e: laws.pinv(J).J_pinv @ e,
+        "fastpath.pinv_solve (same gufunc, no wrapper)": lambda J, e: fastpath.pinv_solve(J, e)[0],
+        "SVD, reordered V((Uᵀe)/σ)": svd_reordered,
+        "lstsq (gelsd, rcond 1e-6)": lambda J, e: np.linalg.lstsq(J, e, rcond=laws.PINV_RCOND)[0],
+        "QR (Householder) + triangular solve": qr_u,
+        "normal equations solve(JᵀJ, Jᵀe)": lambda J, e: np.linalg.solve(J.T @ J, J.T @ e),
+        "eigh(JᵀJ), drop λ < 1e-12 λmax": eigh_u,
+    }
+    rows = []
+    for name, fn in methods.items():
+        err = ref_err = 0.0
+        for _, J, e, exact in states:
+            u = fn(J, e)
+            ref = laws.pinv(J).J_pinv @ e
+            err = max(err, float(np.linalg.norm(u - exact) / np.linalg.norm(exact)))
+            ref_err = max(ref_err, float(np.linalg.norm(u - ref) / np.linalg.norm(ref)))
+        J, e = states[1][1], states[1][2]
+        rows.append(
+            {
+                "method": name,
+                "max_rel_error_vs_exact": err,
+                "max_rel_diff_vs_reference": ref_err,
+                "us": measure(lambda fn=fn, J=J, e=e: fn(J, e), max(3, repeat // 2), 0.03)["median"] * 1e6,
+            }
+        )
+    conds = [float(np.linalg.cond(J)) for _, J, _, _ in states]
+    return [{"states": [s[0] for s in states], "cond": conds}, *rows]
+
+
 # -- driver ------------------------------------------------------------------------------------
 
 
@@ -491,6 +586,7 @@ def run_bench(
     result["settings"] = {"repeat": repeat, "sections": sections, "batch_episodes": batch_episodes}
     runners: dict[str, Callable[[], Any]] = {
         "steps": lambda: bench_steps(repeat),
+        "pinv": lambda: bench_pinv(repeat),
         "loop": lambda: bench_loop(repeat),
         "rendered": lambda: bench_rendered(repeat),
         "episode": lambda: bench_episode(repeat),
@@ -558,6 +654,16 @@ def render(result: dict[str, Any]) -> list[Any]:
                     tgt,
                 )
             out.append(t)
+    if "pinv" in result:
+        head, *rows = result["pinv"]
+        conds = ", ".join(f"{r:g}°: {c:.2g}" for r, c in zip(head["states"], head["cond"], strict=True))
+        pt = Table(title=f"pseudo-inverse of J_sm (8×6), u = J⁺e; cond {conds}")
+        for c in ("method", "rel. error vs exact", "rel. diff vs reference", "µs"):
+            pt.add_column(c, justify="left" if c == "method" else "right")
+        for r in rows:
+            pt.add_row(r["method"], f"{r['max_rel_error_vs_exact']:.1e}", f"{r['max_rel_diff_vs_reference']:.1e}",
+                       f"{r['us']:.1f}")
+        out.append(pt)
     t = Table(title="loop, episode, recording, replay, batch (median)")
     t.add_column("measure")
     t.add_column("value", justify="right")

@@ -19,18 +19,20 @@ and what this module does instead:
   reports through ``errstate``, is detected from non-finite singular values and
   raised as the same ``LinAlgError``. An SVD is the cheapest *exact* choice: the
   pseudo-inverse must drop singular values under 1e-6 x the largest and report
-  sigma_max / sigma_min_kept (SPEC section 2), and the alternatives measured
-  (eigen-decomposition of J^T J, normal equations, QR) square the condition
-  number or change the rounding, which the condition numbers of ESM near 180 deg
-  (1e5-1e6) amplify to ~1e-6 (eigh) and ~1e-10 (QR) relative differences in the
-  command; see docs/BENCHMARKS.md.
+  sigma_max / sigma_min_kept (SPEC section 2). Measured on ESM's J_sm at 140-179.9
+  deg (cond 5e3-1.3e5; ``spjctl bench --only pinv``): the eigen-decomposition of
+  J^T J is off by 5e-8 relative (it squares the condition number), the normal
+  equations by 4e-9, Householder QR by 1.6e-13 against the SVD and is slower
+  through NumPy; every SVD variant is within 2e-13 of the exact rational answer.
 - The task Jacobian is formed exactly as the reference does, ((L+L*) cVe) eJe
   (``ndarray.dot`` is the same BLAS dgemm as ``@``, tested bit-identical), and
   the pseudo-inverse exactly as ``laws.pinv`` does, (V / sigma) U^T, then
-  applied to e: rewriting either product (e.g. V ((U^T e) / sigma), or a cached
-  cVe eJe) is cheaper but changes the last bits of J, and cond(J) ~ 1e6 turns
-  those into 1e-10 differences of q_dot. Constant products that the reference
-  evaluates the same way every step (L* cVe for JPC-desired and MJP) are cached.
+  applied to e. Reordering either (V ((U^T e) / sigma), a cached cVe eJe) saves
+  under 1 us and changes the last bits (2e-15 relative measured), which cond(J)
+  can amplify along a trajectory; bit-identity keeps "equal to the reference"
+  true on every state, however ill-conditioned. Constant products that the
+  reference evaluates the same way every step (L* cVe for JPC-desired and MJP,
+  inv_h(cdMo) for MESM) are cached.
 - Roll-first mode (25)-(26) in closed form: J_p has one non-zero column j, so
   J_sp = (L+L*) cVe J_p has one non-zero column a = (L+L*) w with the constant
   w = cVe J_p[:, j]. Its SVD is sigma_1 = |a| (the other singular values are 0,
@@ -48,6 +50,7 @@ recorded with either path through the same path is bit-exact.
 from __future__ import annotations
 
 import math
+import struct
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -113,12 +116,15 @@ def pinv_matrix(J: Array, rcond: float = laws.PINV_RCOND) -> tuple[Array, int, f
     if s0 == 0.0:
         return np.zeros((J.shape[1], J.shape[0])), 0, math.inf
     tol = rcond * s0
-    r = 0
-    for v in svl:  # sorted descending
-        if v > tol:
-            r += 1
-        else:
-            break
+    if svl[-1] > tol:  # full rank (the usual case): no count needed
+        r = len(svl)
+    else:
+        r = 0
+        for v in svl:  # sorted descending
+            if v > tol:
+                r += 1
+            else:
+                break
     if r == len(svl):
         P = (Vt.T / sv).dot(U.T)
     else:  # rank-deficient: the same slices as laws.pinv
@@ -140,6 +146,22 @@ def interaction_rows(sl: list[float], zl: list[float]) -> list[float]:
         iz = 1.0 / z
         xy = x * y
         out += (-iz, 0.0, x * iz, xy, -(1.0 + x * x), y, 0.0, -iz, y * iz, 1.0 + y * y, -x * y, -x)
+    return out
+
+
+def mean_rows_pts(sl: list[float], zl: list[float], pts: list[tuple[float, ...]]) -> list[float]:
+    """:func:`mean_rows` with L_s*'s entries pre-split per point (see FastStep); same bits.
+
+    L_s* has exact zeros at (x, vy) and (y, vx) and the same -1/Z* at (x, vx) and
+    (y, vy), so those two sums are 0.0 and one shared value.
+    """
+    out: list[float] = []
+    it = iter(sl)
+    for (l0, l2, l3, l4, l5, l8, l9, l10, l11), x, y, z in zip(pts, it, it, zl, strict=True):
+        iz = 1.0 / z
+        d = -iz + l0
+        out += (d, 0.0, x * iz + l2, x * y + l3, -(1.0 + x * x) + l4, y + l5,
+                0.0, d, y * iz + l8, (1.0 + y * y) + l9, -x * y + l10, -x + l11)
     return out
 
 
@@ -188,6 +210,8 @@ class FastStep:
         self.k = self.s_star.size // 2
         self.L_star = np.ascontiguousarray(ctrl.L_star)
         self.ls = self.L_star.reshape(-1).tolist()
+        self.pts = self._split_lstar(self.ls)
+        self._pack = struct.Struct(f"={12 * self.k}d").pack
         self.cVe = np.ascontiguousarray(ctrl.cVe)
         self.cVe5 = self.cVe[5].copy()
         # (L* cVe): the reference evaluates (L* @ cVe) @ eJe left to right, so caching the
@@ -219,6 +243,27 @@ class FastStep:
         self.switching = ctrl.switching
 
     # -- helpers -----------------------------------------------------------------------------
+
+    @staticmethod
+    def _split_lstar(ls: list[float]) -> list[tuple[float, ...]] | None:
+        """Per-point L_s* entries for :func:`mean_rows_pts`, None if L_s* lacks its structure."""
+        pts = []
+        for b in range(0, len(ls), 12):
+            L = ls[b : b + 12]
+            # (0.0 + a zero of either sign is +0.0, as in the reference's sum.)
+            if not (L[1] == 0.0 and L[6] == 0.0 and L[0] == L[7]):
+                return None
+            pts.append((L[0], L[2], L[3], L[4], L[5], L[8], L[9], L[10], L[11]))
+        return pts
+
+    def _mean(self, sl: list[float], zl: list[float]) -> Array:
+        """L_s + L_s* as a (2k, 6) array, bit-identical to the reference."""
+        rows = mean_rows_pts(sl, zl, self.pts) if self.pts is not None else mean_rows(sl, zl, self.ls)
+        return self._array(rows)
+
+    def _array(self, rows: list[float]) -> Array:
+        """A (2k, 6) read-only array of the floats: struct-packed bytes are half the cost of np.array(list)."""
+        return np.frombuffer(self._pack(*rows)).reshape(2 * self.k, 6)
 
     def _lam(self, err_inf: float, u_inf: float, factor: float) -> float:
         """The gain of :func:`spjctl.controller.make_gain`, from |e|_inf and |u|_inf."""
@@ -269,7 +314,7 @@ class FastStep:
         if sigma == SIGMA_RFM:
             if self.rfm_joint >= 0:
                 return self._rfm(sl, zl, el, err_norm, err_inf, delta, cMo, eJe)
-            J = np.array(mean_rows(sl, zl, self.ls)).reshape(2 * self.k, 6).dot(self.cVe).dot(self.J_p)
+            J = self._mean(sl, zl).dot(self.cVe).dot(self.J_p)
             u, rank, cond = pinv_solve(J, e)
             if self.kappa > 0.0:
                 a = J[:, self.tie_joint]
@@ -281,15 +326,14 @@ class FastStep:
             lam = self._lam(err_inf, max(map(abs, u.tolist())), 2.0)
             qdot = u * (-(2.0 * lam))
         elif sigma == SIGMA_FULL or law == "esm":
-            A = np.array(mean_rows(sl, zl, self.ls)).reshape(2 * self.k, 6)
-            qdot, lam, cond, rank = self._full(A.dot(self.cVe).dot(eJe), e, err_inf, 2.0)
+            qdot, lam, cond, rank = self._full(self._mean(sl, zl).dot(self.cVe).dot(eJe), e, err_inf, 2.0)
         elif law == "jpc_desired":
             qdot, lam, cond, rank = self._full(self.LsVe.dot(eJe), e, err_inf, 1.0)
         elif law == "jpc_current":
-            L = np.array(interaction_rows(sl, zl)).reshape(2 * self.k, 6)
+            L = self._array(interaction_rows(sl, zl))
             qdot, lam, cond, rank = self._full(L.dot(self.cVe).dot(eJe), e, err_inf, 1.0)
         elif law == "mjp":
-            L = np.array(interaction_rows(sl, zl)).reshape(2 * self.k, 6)
+            L = self._array(interaction_rows(sl, zl))
             Pc, rc, cc = pinv_matrix(L.dot(self.cVe).dot(eJe))
             Pd, rd, cd = pinv_matrix(self.LsVe.dot(eJe))
             u = (Pc + Pd).dot(e)
@@ -301,7 +345,7 @@ class FastStep:
                 raise ValueError("MESM needs a pose estimate (camera gave none)")
             # T of (16) as laws.mesm_T builds it, with inv_h(cdMo) cached (same bits).
             T = twist_transform(cMo @ self.cdMo_inv)
-            L = np.array(interaction_rows(sl, zl)).reshape(2 * self.k, 6)
+            L = self._array(interaction_rows(sl, zl))
             J = (L + self.L_star.dot(_inv(T))).dot(self.cVe).dot(eJe)
             qdot, lam, cond, rank = self._full(J, e, err_inf, 2.0)
         else:  # pragma: no cover - the config's Literal forbids it
