@@ -12,7 +12,6 @@ description: |
 base: ../jaco2_tables8_9.yaml
 grid:
   scenario.roll_deg: [90, 140, 165, 180]
-thresholds: [1.0e-2]
 variants:
   - name: rendered camera
     id: rendered
