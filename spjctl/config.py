@@ -162,11 +162,18 @@ class CameraConfig(_Model):
     calibration: str | None = None
 
 
+#: Default convergence threshold for image-based cameras (see LoopConfig.threshold).
+IMAGE_THRESHOLD = 1e-3
+
+
 class LoopConfig(_Model):
     dt: float = Field(0.04, gt=0)
     max_iterations: int = Field(3000, gt=0)
     #: Converged when |e|_2 < threshold (SPEC section 4). The count to the
-    #: ViSP-tutorial threshold (|e|_2 < 1e-2) is reported as well.
+    #: ViSP-tutorial threshold (|e|_2 < 1e-2) is reported as well. Unless given, it
+    #: follows the camera: 1e-5 for the analytic camera, 1e-3 for cameras that detect
+    #: a tag in an image, whose corner error leaves |e|_2 at 2e-4..2e-3 that no
+    #: camera motion can remove (measured at 640x480 and 320x240).
     threshold: float = Field(1e-5, gt=0)
     coarse_threshold: float = Field(1e-2, gt=0)
     #: Diverged when |e|_2 exceeds this multiple of its initial value.
@@ -219,6 +226,8 @@ class RunConfig(_Model):
                 f"camera.tag_size {self.camera.tag_size:g} m must equal 2 x target.half_size ({tag:g} m): "
                 "the target's model points are the tag's corners"
             )
+        if "threshold" not in self.loop.model_fields_set and self.camera.kind != "analytic":
+            self.loop.threshold = IMAGE_THRESHOLD
         return self
 
 
