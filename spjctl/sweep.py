@@ -321,7 +321,7 @@ def load_sweep(
 
 
 def run_items_dask(
-    items: Iterable[dict[str, Any]], scheduler: str, workers: int | None = None
+    items: Iterable[dict[str, Any]], scheduler: str, workers: int | None = None, connect_timeout: float = 10.0
 ) -> Iterator[dict[str, Any]]:
     """Like :func:`spjctl.parallel.run_items` on a Dask cluster, streaming, bounded in flight."""
     try:
@@ -341,7 +341,7 @@ def run_items_dask(
         client = Client(cluster)
     else:
         try:
-            client = Client(scheduler, timeout=10)
+            client = Client(scheduler, timeout=connect_timeout)
         except OSError as exc:
             raise SweepError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     try:

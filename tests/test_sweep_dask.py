@@ -18,9 +18,13 @@ def tiny():
 
 
 def test_dask_local_cluster_gives_the_same_csv_as_processes(tmp_path: Path) -> None:
+    """--scheduler ADDRESS against a LocalCluster started here (2 worker processes)."""
+    from dask.distributed import LocalCluster
+
     local = run_sweep(tiny(), tmp_path / "local", workers=2, plots=False)
-    dask = run_sweep(tiny(), tmp_path / "dask", workers=2, scheduler="local", plots=False)
-    assert dask.executor.startswith("dask") and dask.episodes == local.episodes == 12
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        dask = run_sweep(tiny(), tmp_path / "dask", scheduler=cluster.scheduler_address, plots=False)
+    assert dask.executor.startswith("dask (tcp://") and dask.episodes == local.episodes == 12
     a, b = local.csv.read_bytes(), dask.csv.read_bytes()
     assert a.count(b"\n") == 13
     assert a == b
@@ -39,7 +43,7 @@ def test_dask_streams_with_a_bounded_window() -> None:
 
     ahead = []
     done = 0
-    for _ in run_items_dask(items(), "local", workers=1):
+    for _ in run_items_dask(items(), "local", workers=1):  # --scheduler local: a LocalCluster of its own
         done += 1
         ahead.append(pulled - done)
     assert done == sw.size and max(ahead) <= 2
@@ -47,4 +51,4 @@ def test_dask_streams_with_a_bounded_window() -> None:
 
 def test_unreachable_scheduler_is_a_clear_error() -> None:
     with pytest.raises(SweepError, match="cannot connect"):
-        list(run_items_dask(iter(tiny().items()), "tcp://127.0.0.1:9", workers=1))
+        list(run_items_dask(iter(tiny().items()), "tcp://127.0.0.1:9", workers=1, connect_timeout=1.0))
