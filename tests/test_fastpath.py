@@ -259,3 +259,25 @@ def test_recorded_fast_run_replays_bit_exact(tmp_path) -> None:
     assert path is not None and result.metrics.iterations == 60
     rep = replay(path)
     assert rep.steps == 60 and rep.max_diff == 0.0 and rep.ok
+
+
+def test_bench_pinv_section_and_bad_section(tmp_path) -> None:
+    """`spjctl bench` runs a section and writes its JSON (no timing asserted); a bad section is exit 2."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from spjctl.cli import app
+
+    out = tmp_path / "b.json"
+    r = CliRunner().invoke(app, ["bench", "--only", "pinv", "--repeat", "3", "--json", str(out)])
+    assert r.exit_code == 0, r.output
+    data = json.loads(out.read_text())
+    assert data["machine"]["cores"] >= 1 and "numpy" in data["machine"]["versions"]
+    head, *rows = data["pinv"]
+    assert head["states"] == [140.0, 175.0, 179.0, 179.9]
+    by = {row["method"].split(" ")[0]: row for row in rows}
+    assert by["fastpath.pinv_solve"]["max_rel_diff_vs_reference"] == 0.0
+    assert by["laws.pinv"]["max_rel_error_vs_exact"] < 1e-11
+    r = CliRunner().invoke(app, ["bench", "--only", "steps,nope"])
+    assert r.exit_code == 2 and "nope" in r.output
