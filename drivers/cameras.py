@@ -11,7 +11,7 @@ image points, as a real pipeline would.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
 
 import cv2
 import numpy as np
@@ -57,15 +57,25 @@ class Intrinsics:
         return np.column_stack(((uv[:, 0] - self.u0) / self.px, (uv[:, 1] - self.v0) / self.py))
 
 
-def solve_pnp(points_o: Array, uv: Array, K: Array, dist: Array | None = None) -> Array | None:
+#: solvePnP flags by name; the other one is the fallback.
+PNP_METHODS = {"ippe": cv2.SOLVEPNP_IPPE, "sqpnp": cv2.SOLVEPNP_SQPNP}
+
+
+def solve_pnp(
+    points_o: Array, uv: Array, K: Array, dist: Array | None = None, method: Literal["ippe", "sqpnp"] = "ippe"
+) -> Array | None:
     """Pose cMo of a planar target from its image points, None if it fails.
 
-    IPPE is the fast planar solver, but it returns NaN for rotations within
-    ~1e-7 rad of 180 deg (its rotation-vector conversion is singular there,
-    measured), exactly where spjctl starts; SQPnP, 2x slower, takes over then.
+    ``method`` is tried first, the other solver if it fails. IPPE (the
+    analytic camera's: exact on exact points, 2x cheaper than SQPnP) returns
+    NaN for rotations within ~1e-7 rad of 180 deg (its rotation-vector
+    conversion is singular there, measured), exactly where spjctl starts;
+    SQPnP takes over then. Detected corners (:mod:`drivers.apriltag`) use
+    SQPnP first: IPPE is unstable near fronto-parallel views of noisy corners.
     """
     obj, img = points_o.astype(np.float64), uv.astype(np.float64)
-    for flag in (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
+    first = PNP_METHODS[method]
+    for flag in (first, *(f for f in PNP_METHODS.values() if f != first)):
         ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flag)
         if ok and np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec)):
             R, _ = cv2.Rodrigues(rvec)

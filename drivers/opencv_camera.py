@@ -10,9 +10,12 @@ lists or ROS ``{rows, cols, data}`` mappings):
 
 (also accepted: ``K``/``cameraMatrix``, ``D``/``dist_coeffs``/``distCoeffs``, ``width``/``height``).
 Without a file, ``camera.px/py/u0/v0`` must all be set (no distortion). Each
-frame is searched for the tag (:mod:`drivers.apriltag`); a missing frame, no
-tag or a weak detection gives an invalid reading with the reason (the loop
-holds still, then stops with ``lost_target``).
+frame is searched for the tag (:mod:`drivers.apriltag`, as in the rendered
+camera: corners in s* order, SQPnP pose; no edge refinement, the lens bends
+the edges); a missing frame, no tag, a tag seen twice or a weak detection
+gives an invalid reading with the reason (``no_frame``, ``tag_not_found``,
+``tag_ambiguous``, ``tag_low_margin``, ``pose_failed``; the loop holds still,
+then stops with ``lost_target``).
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from drivers.apriltag import TagDetector, tag_features
+from drivers.apriltag import TagDetector, tag_reading
 from drivers.cameras import CameraReading
 from spjctl.config import ConfigError, RunConfig
 
@@ -201,16 +204,8 @@ class OpenCvCamera:
             return self._invalid(
                 f"frame_size {w}x{h} differs from the calibration's {self.calib.width}x{self.calib.height}"
             )
-        det = self.detector.detect(gray)
-        if det is None:
-            return self._invalid("tag_not_found", gray)
-        corners = det.corners_px
-        s, Z, cMo = tag_features(det, self.points_o, self.calib.K, self.calib.dist)
-        if cMo is None:
-            return self._invalid("pose_failed", gray, corners)
-        if np.any(Z <= 0.0):
-            return CameraReading(s, Z, cMo, False, "point_behind_camera", gray, corners)
-        return CameraReading(s, Z, cMo, True, "", gray, corners)
+        return tag_reading(self.detector.detect(gray), self.points_o, self.calib.K, self.calib.dist, gray)
 
     def close(self) -> None:
         self.cap.release()
+        self.detector.close()

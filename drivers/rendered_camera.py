@@ -28,34 +28,31 @@ The sensing chain of the paper's real experiment (section IV-G), in simulation:
    full-frame supersampled render; the region comes from where the simulator
    knows the plate is, and nothing of it reaches the detector). Corner
    errors are then 0.04-0.15 px (3 / 2 sub-pixels) and the stall 2-6e-4.
-3. Detection: ``pupil_apriltags.Detector(families="tag36h11")`` at full
-   resolution finds the tag and its id, corners and decision margin. Its
-   pixel centres sit at +0.5 (subtracted). Corners come bottom-left,
-   bottom-right, top-right, top-left of the upright tag, i.e. tag-frame points
-   (-h, h), (h, h), (h, -h), (-h, -h); reversed they are the order of s*
-   (``spjctl.target.square_points``: (-h, -h), (h, -h), (h, h), (-h, h)). The
-   corners are refined by fitting a line to each edge of the black square
-   (:func:`refine_corners`; pupil's own refinement leaves 0.1 px steps).
-4. Reading: features = the 4 refined corners normalized with the intrinsics;
-   cMo = the tag pose from those corners by ``cv2.solvePnP`` SQPnP (the tag
-   frame, x right, y down, z into the tag, is the target's object frame), or
-   the simulator's truth with ``camera.pose_source: truth``; depths = z of the
-   4 model points under cMo. Near fronto-parallel views a tag's tilt barely
-   shows (1 deg moves the corners 0.04 px at the Tables 8-9 start at 320x240),
-   and the estimators differ there (rendered test poses, worst rotation error
-   at 640x480 / 320x240): SQPnP 0.6 / 0.6 deg, IPPE (the analytic camera's
-   solver) 2.3 / 4.9 deg, pupil's own pose_R/pose_t (from its unrefined
-   corners, and printing "more than one new minima" on stdout) 1.1 / 2.6 deg.
-   The roll delta used for switching is well determined either way. Named
-   failures, never an exception: ``tag_not_found``, ``tag_ambiguous`` (tag id
-   0 found more than once), ``tag_low_margin`` (decision margin <
-   ``camera.min_decision_margin``), ``pose_failed``. The loop holds for
-   ``camera.hold_frames`` frames, then stops with ``lost_target``.
+3. Detection (:mod:`drivers.apriltag`, shared with the OpenCV camera):
+   ``pupil_apriltags.Detector(families="tag36h11")`` at full resolution
+   finds tag id 0, its corners and decision margin; the corners are put in
+   the order of s* (``spjctl.target.square_points``: (-h, -h), (h, -h),
+   (h, h), (-h, h)) and OpenCV's pixel convention, then refined by fitting a
+   line to each edge of the black square (pupil's own refinement leaves
+   0.1 px steps; the rendered frame is pin-hole, so the edges are straight).
+4. Reading (:func:`drivers.apriltag.tag_reading`): features = the 4 refined
+   corners normalized with the intrinsics; cMo = the tag pose from those
+   corners by ``cv2.solvePnP`` SQPnP (the tag frame, x right, y down, z into
+   the tag, is the target's object frame; SQPnP 0.6 deg worst rotation error
+   on the test poses near fronto-parallel views, IPPE 2.3 / 4.9 deg at
+   640x480 / 320x240), or the simulator's truth with ``camera.pose_source:
+   truth``; depths = z of the 4 model points under cMo. The roll delta used
+   for switching is well determined either way. Named failures, never an
+   exception: ``tag_not_found``, ``tag_ambiguous`` (tag id 0 found more than
+   once), ``tag_low_margin`` (decision margin < ``camera.min_decision_margin``),
+   ``pose_failed``. The loop holds for ``camera.hold_frames`` frames, then
+   stops with ``lost_target``.
 
 OpenCV's ``cv2.aruco`` DICT_APRILTAG_36h11 images decode to the same ids but
 are turned 180 deg against the official tags (and against pupil-apriltags'
-corner order); :func:`tag_image` turns them back, and the tests check the
-corner order and the pose.
+corner order); :func:`tag_image` turns them back
+(:func:`drivers.apriltag.official_tag_image`), and the tests check the corner
+order and the pose.
 
 Tag size: the tag's black square is 2 x ``target.half_size`` (the target's
 model points are its corners); ``camera.tag_size`` must agree (validated by
@@ -69,14 +66,13 @@ import math
 import statistics
 import tempfile
 import time
-import weakref
 from pathlib import Path
 
 import cv2
 import numpy as np
-from pupil_apriltags import Detector
 
-from drivers.cameras import CameraReading, Intrinsics, solve_pnp
+from drivers.apriltag import TAG_CELLS, TagDetector, official_tag_image, tag_reading
+from drivers.cameras import CameraReading, Intrinsics
 from spjctl.config import RunConfig
 from spjctl.geometry import homogeneous, inv_h, quaternion_from_matrix, rot_x
 from spjctl.target import project, square_points
@@ -88,9 +84,7 @@ except ImportError:  # pragma: no cover
 
 Array = np.ndarray
 
-TAG_FAMILY = "tag36h11"
 TAG_ID = 0
-TAG_CELLS = 8  # black border + 6x6 data: the part whose edge is the tag size
 MARGIN_CELLS = 2  # white cells around the black square on the plate
 CELL_TEXELS = 64  # texture resolution: 64 texels a cell, far finer than a pixel
 SUPERSAMPLE = 3  # sub-pixels per pixel (each way) in the tag's region
@@ -106,19 +100,8 @@ _GL_FROM_CAM = homogeneous(rot_x(math.pi))
 
 
 def tag_image(tag_id: int = TAG_ID, cell_px: int = CELL_TEXELS, margin_cells: int = MARGIN_CELLS) -> Array:
-    """Official-orientation tag36h11 image (uint8), white margin included.
-
-    cv2.aruco's DICT_APRILTAG_36h11 marker is the official tag turned 180 deg,
-    so it is turned back here (checked against pupil-apriltags' corner order).
-    """
-    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
-    marker = cv2.aruco.generateImageMarker(d, tag_id, TAG_CELLS * cell_px, borderBits=1)
-    marker = np.ascontiguousarray(np.rot90(marker, 2))
-    n = (TAG_CELLS + 2 * margin_cells) * cell_px
-    img = np.full((n, n), 255, dtype=np.uint8)
-    m = margin_cells * cell_px
-    img[m : m + marker.shape[0], m : m + marker.shape[1]] = marker
-    return img
+    """The plate's texture: the official-orientation tag36h11 image (uint8), white margin included."""
+    return official_tag_image(tag_id, cell_px, quiet_cells=margin_cells)
 
 
 def projection_matrix(intr: Intrinsics, near: float = NEAR, far: float = FAR) -> Array:
@@ -247,127 +230,9 @@ class TagScene:
         self.client = -1
 
 
-def refine_corners(gray: Array, corners: Array, reach: float = 3.0, step: float = 0.25) -> Array | None:
-    """Corners of a dark quad on a bright surround, from a line fitted to each edge.
-
-    ``corners`` (4, 2) go around the quad. Along each edge (its ends left
-    out), the image is sampled (bilinear) on normals within ``reach`` px; the
-    edge point on each normal is the centroid of the dark-to-bright intensity
-    rise; a total-least-squares line goes through them, and adjacent lines meet
-    at the refined corners. None when an edge has too few points.
-    """
-    img = np.asarray(gray, dtype=np.float32)
-    c = np.asarray(corners, dtype=np.float64)
-    centre = c.mean(axis=0)
-    ks = np.arange(-reach, reach + 1e-9, step)
-    kc = 0.5 * (ks[1:] + ks[:-1])
-    lines: list[tuple[Array, Array]] = []
-    for i in range(4):
-        a, b = c[i], c[(i + 1) % 4]
-        length = float(np.linalg.norm(b - a))
-        if length < 4.0 * reach:
-            return None
-        d = (b - a) / length
-        n = np.array([-d[1], d[0]])
-        if n @ (0.5 * (a + b) - centre) < 0.0:
-            n = -n  # outward: dark inside, bright outside
-        m = max(8, min(200, int(length)))
-        end = min(0.45, (reach + 2.0) / length)  # keep clear of the other edges
-        t = np.linspace(end, 1.0 - end, m) * length
-        P = a[None, :] + t[:, None] * d[None, :]
-        S = P[:, None, :] + ks[None, :, None] * n[None, None, :]
-        prof = cv2.remap(
-            img,
-            S[..., 0].astype(np.float32),
-            S[..., 1].astype(np.float32),
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        ).astype(np.float64)
-        rise = np.clip(np.diff(prof, axis=1), 0.0, None)
-        w = rise.sum(axis=1)
-        ok = w > 1e-3 * max(float(w.max()), 1e-12)
-        if np.count_nonzero(ok) < 4:
-            return None
-        off = (rise[ok] @ kc) / w[ok]
-        pts = P[ok] + off[:, None] * n[None, :]
-        mu = pts.mean(axis=0)
-        _, _, vt = np.linalg.svd(pts - mu, full_matrices=False)
-        lines.append((mu, vt[0]))
-    out = np.empty((4, 2))
-    for i in range(4):
-        (p1, d1), (p2, d2) = lines[i - 1], lines[i]
-        A = np.column_stack((d1, -d2))
-        if abs(np.linalg.det(A)) < 1e-6:
-            return None
-        s = np.linalg.solve(A, p2 - p1)
-        out[i] = p1 + s[0] * d1
-    return out
-
-
-def tag_pose(points_o: Array, corners_px: Array, K: Array) -> Array | None:
-    """cMo from the 4 corners by SQPnP (see the module docstring), IPPE if SQPnP fails."""
-    ok, rvec, tvec = cv2.solvePnP(
-        points_o.astype(np.float64), corners_px.astype(np.float64), K, None, flags=cv2.SOLVEPNP_SQPNP
-    )
-    if ok and np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec)):
-        return homogeneous(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
-    return solve_pnp(points_o, corners_px, K)
-
-
 def tag_size_of(cfg: RunConfig) -> float:
     """The tag's black-square edge: the target's model is its 4 corners."""
     return 2.0 * cfg.target.half_size
-
-
-def _free_detector(det: Detector) -> None:
-    """Free a pupil-apriltags Detector in the safe order, then disarm its ``__del__``.
-
-    pupil-apriltags 1.0.4's ``__del__`` destroys the tag families before the
-    detector, whose destruction then reads them (use after free): intermittent
-    segfaults when a Detector is collected (pupil-labs/apriltags#46; seen here
-    in the test suite). The detector goes first, as in AprilTag's own example.
-    """
-    ptr = getattr(det, "tag_detector_ptr", None)
-    if ptr is None:
-        return
-    det.tag_detector_ptr = None
-    det.libc.apriltag_detector_destroy.restype = None
-    det.libc.apriltag_detector_destroy(ptr)
-    for family, tf in det.tag_families.items():
-        destroy = getattr(det.libc, f"{family}_destroy")
-        destroy.restype = None
-        destroy(tf)
-    det.tag_families = {}
-
-
-class TagDetector:
-    """pupil-apriltags detection of tag id 0 with refined corners in s* order (see the module docstring)."""
-
-    def __init__(self, min_decision_margin: float = 0.0) -> None:
-        self.min_margin = min_decision_margin
-        self.detector = Detector(families=TAG_FAMILY, quad_decimate=1.0, refine_edges=1)
-        # On collection or at exit, whichever comes first, before pupil's own __del__.
-        self._finalizer = weakref.finalize(self, _free_detector, self.detector)
-
-    def close(self) -> None:
-        self._finalizer()
-
-    def detect(self, gray: Array) -> tuple[str, Array | None, float]:
-        """(reason or "", corners (4, 2) in s* order and OpenCV pixels, decision margin)."""
-        dets = [d for d in self.detector.detect(gray) if d.tag_id == TAG_ID]
-        if not dets:
-            return "tag_not_found", None, math.nan
-        if len(dets) > 1:
-            return "tag_ambiguous", None, math.nan
-        d = dets[0]
-        corners = (np.asarray(d.corners, dtype=np.float64) - 0.5)[::-1].copy()
-        if d.decision_margin < self.min_margin:
-            return "tag_low_margin", corners, float(d.decision_margin)
-        fine = refine_corners(gray, corners)
-        # A refinement that moved a corner by more than a pixel fitted something else: keep pupil's.
-        if fine is not None and float(np.max(np.abs(fine - corners))) <= 1.0:
-            corners = fine
-        return "", corners, float(d.decision_margin)
 
 
 class RenderedCamera:
@@ -384,32 +249,15 @@ class RenderedCamera:
         self.points_o = square_points(cfg.target.half_size)
         self.pose_source = cfg.camera.pose_source
         self.scene = TagScene(self.tag_size, fMo)
-        self.detector = TagDetector(cfg.camera.min_decision_margin)
-
-    def _invalid(self, reason: str, gray: Array, corners: Array | None = None) -> CameraReading:
-        k = self.points_o.shape[0]
-        return CameraReading(
-            np.full((k, 2), np.nan), np.full(k, np.nan), None, False, reason, image=gray, corners_px=corners
-        )
+        self.detector = TagDetector(cfg.camera.min_decision_margin, tag_id=TAG_ID, refine=True)
 
     def image(self, fMc: Array) -> Array:
         return self.scene.render_camera(fMc, self.intr)
 
     def observe(self, fMc: Array, fMo: Array) -> CameraReading:
         gray = self.image(fMc)
-        reason, corners, _ = self.detector.detect(gray)
-        if reason:
-            return self._invalid(reason, gray, corners)
-        assert corners is not None
-        if self.pose_source == "truth":
-            cMo: Array | None = inv_h(fMc) @ fMo
-        else:
-            cMo = tag_pose(self.points_o, corners, self.intr.K)
-        if cMo is None:
-            return self._invalid("pose_failed", gray, corners)
-        s = self.intr.to_normalized(corners)
-        Z = self.points_o @ cMo[2, :3] + cMo[2, 3]
-        return CameraReading(s, Z, cMo, image=gray, corners_px=corners)
+        truth = inv_h(fMc) @ fMo if self.pose_source == "truth" else None
+        return tag_reading(self.detector.detect(gray), self.points_o, self.intr.K, None, gray, truth)
 
     def close(self) -> None:
         self.scene.close()
@@ -487,7 +335,7 @@ def bench_render(width: int, height: int, frames: int = 30, with_arm: bool = Fal
         arm = pb.loadURDF(str(URDF_DIR / "viper850.urdf"), useFixedBase=True, physicsClientId=scene.client)
         for j, qj in enumerate(Q0):
             pb.resetJointState(arm, j, float(qj), physicsClientId=scene.client)
-    det = TagDetector()
+    det = TagDetector(tag_id=TAG_ID, refine=True)
     t_r, t_d = [], []
     try:
         for _ in range(frames):

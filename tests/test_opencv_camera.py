@@ -125,9 +125,9 @@ def test_features_of_a_synthetic_tag_match_its_pose(name: str, dist: np.ndarray 
     cMo = POSES[name]
     frame = synth_frame(cMo, K, dist, 640, 480, TAG, tag_id=0)
     det = TagDetector().detect(frame)
-    assert det is not None and det.tag_id == 0
+    assert det.ok and det.tag_id == 0
     pts = square_points(TAG / 2)
-    s, Z, cMo_est = tag_features(det, pts, K, dist)
+    s, Z, cMo_est = tag_features(det.corners_px, pts, K, dist)
     s_true, Z_true = project(cMo, pts)
     # corner order: detected point i is model point i ((-h,-h), (h,-h), (h,h), (-h,h)), to < 1 px
     assert np.max(np.abs(s - s_true)) * 615.0 < 1.0
@@ -148,7 +148,7 @@ def test_upright_tag_at_the_desired_pose_gives_s_star() -> None:
     cfg = load_config(None, ["target.half_size=0.048", "target.desired_depth=0.4"])
     t = Target(cfg)
     det = TagDetector().detect(synth_frame(t.cdMo, K, None, 640, 480, TAG))
-    s, _, _ = tag_features(det, t.points_o, K, None)
+    s, _, _ = tag_features(det.corners_px, t.points_o, K, None)
     assert np.max(np.abs(s - t.s_star)) * 615.0 < 0.5
     assert s[0, 0] < 0 and s[0, 1] < 0  # (-h, -h): upper left of the image
 

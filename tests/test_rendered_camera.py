@@ -9,14 +9,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from pupil_apriltags import Detector
 
 from drivers import jaco2
+from drivers.apriltag import TagDetector
 from drivers.cameras import Intrinsics
 from drivers.rendered_camera import (
     TAG_CELLS,
     RenderedCamera,
-    TagDetector,
     TagScene,
     bench_render,
     tag_image,
@@ -53,15 +52,15 @@ def _truth_px(intr: Intrinsics, cMo: np.ndarray, half: float) -> np.ndarray:
 def test_tag_image_is_the_official_orientation() -> None:
     """pupil-apriltags gives an upright official tag's corners bottom-left, bottom-right,
     top-right, top-left; cv2.aruco's own image comes out turned 180 deg (first corner top-right)."""
-    det = Detector(families="tag36h11", quad_decimate=1.0)
+    det = TagDetector()  # pupil's raw detections, freed safely (pupil-labs/apriltags#46)
     img = tag_image(cell_px=10)  # 12 x 12 cells, the black square spans pixels 20..99
-    (d,) = det.detect(np.pad(img, 20, constant_values=255))
+    (d,) = det.detections(np.pad(img, 20, constant_values=255))
     c = np.asarray(d.corners) - 20.0 - 0.5  # pixel centres at integers
     lo, hi = 20 - 0.5, 99 + 0.5
     assert d.tag_id == 0
     assert np.abs(c - np.array([[lo, hi], [hi, hi], [hi, lo], [lo, lo]])).max() < 0.6
     aruco = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11), 0, 80)
-    (d2,) = det.detect(np.pad(aruco, 40, constant_values=255))
+    (d2,) = det.detections(np.pad(aruco, 40, constant_values=255))
     first = np.asarray(d2.corners[0]) - 40.0
     assert first[0] > 60 and first[1] < 20  # top-right: the same tag turned 180 deg
 
@@ -184,8 +183,8 @@ def test_two_copies_of_the_tag_are_ambiguous() -> None:
     frame = np.full((240, 400), 255, dtype=np.uint8)
     frame[60 : 60 + tag.shape[0], 20 : 20 + tag.shape[1]] = tag
     frame[60 : 60 + tag.shape[0], 220 : 220 + tag.shape[1]] = tag
-    assert TagDetector(30.0).detect(frame)[0] == "tag_ambiguous"
-    assert TagDetector(30.0).detect(frame[:, :200].copy())[0] == ""
+    assert TagDetector(30.0, tag_id=0).detect(frame).reason == "tag_ambiguous"
+    assert TagDetector(30.0, tag_id=0).detect(frame[:, :200].copy()).reason == ""
 
 
 class _Records(NullSink):
