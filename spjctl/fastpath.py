@@ -193,6 +193,10 @@ def mean_rows(sl: list[float], zl: list[float], ls: list[float]) -> list[float]:
     return out
 
 
+#: Laws with a fast step here (the config's Literal of controller.law).
+FAST_LAWS = frozenset({"spjasm", "spjesm", "esm", "mjp", "mesm", "jpc_current", "jpc_desired"})
+
+
 class FastStep:
     """Precomputed constants of one :class:`~spjctl.controller.Controller` and its fast ``step``.
 
@@ -241,6 +245,8 @@ class FastStep:
             # (L* w): the constant half of the roll column a = (L + L*) w.
             self.lsw = self.L_star.dot(w).tolist()
         self.switching = ctrl.switching
+        # A law added to the controller but not here runs through the reference, unchanged.
+        self.delegate = self.law not in FAST_LAWS
 
     # -- helpers -----------------------------------------------------------------------------
 
@@ -298,6 +304,8 @@ class FastStep:
     def step(self, s: Array, Z: Array, cMo: Array | None, eJe: Array) -> ControlOutput:
         """Same contract and results as the reference :meth:`Controller.step`."""
         ctrl = self.ctrl
+        if self.delegate:
+            return ctrl.reference_step(s, Z, cMo, eJe)
         s_flat = np.asarray(s, dtype=np.float64).reshape(-1)
         e = s_flat - self.s_star
         el = e.tolist()
@@ -348,7 +356,7 @@ class FastStep:
             L = self._array(interaction_rows(sl, zl))
             J = (L + self.L_star.dot(_inv(T))).dot(self.cVe).dot(eJe)
             qdot, lam, cond, rank = self._full(J, e, err_inf, 2.0)
-        else:  # pragma: no cover - the config's Literal forbids it
+        else:  # pragma: no cover - excluded by FAST_LAWS
             raise ValueError(f"unknown law {law}")
         return ControlOutput(qdot, sigma, lam, delta, err_norm, err_inf, cond, rank, tie)
 

@@ -247,6 +247,7 @@ def test_config_switch_selects_the_reference() -> None:
     cfg = load_config(None, ["controller.fast_path=false"])
     ctrl = Controller(cfg.controller, S_STAR, Z_STAR, CDMO, VIPER_EMC, 6, 5)
     assert ctrl._fast is None
+    assert fastpath.FAST_LAWS == set(ControllerConfig.model_fields["law"].annotation.__args__)
 
 
 def test_recorded_fast_run_replays_bit_exact(tmp_path) -> None:
