@@ -10,6 +10,7 @@ image points, as a real pipeline would.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -73,11 +74,13 @@ def solve_pnp(
     SQPnP takes over then. Detected corners (:mod:`drivers.apriltag`) use
     SQPnP first: IPPE is unstable near fronto-parallel views of noisy corners.
     """
-    obj, img = points_o.astype(np.float64), uv.astype(np.float64)
+    obj = np.asarray(points_o, dtype=np.float64)
+    img = np.asarray(uv, dtype=np.float64)
     first = PNP_METHODS[method]
     for flag in (first, *(f for f in PNP_METHODS.values() if f != first)):
         ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flag)
-        if ok and np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec)):
+        # One scalar test instead of two np.all(np.isfinite) (~10 us on the hot path).
+        if ok and math.isfinite(float(rvec.sum() + tvec.sum())):
             R, _ = cv2.Rodrigues(rvec)
             return homogeneous(R, tvec.reshape(3))
     return None

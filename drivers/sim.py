@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -56,11 +57,27 @@ def camera_intrinsics(cfg: RunConfig, default_640: tuple[float, float, float, fl
 
 
 class PyBulletArm:
-    """A URDF arm in its own PyBullet DIRECT client."""
+    """A URDF arm in its own PyBullet DIRECT client.
+
+    ``pybullet.connect`` costs ~15 ms and ``loadURDF`` ~3 ms, more than a whole
+    simulated episode's loop: a closed arm's client goes back to a per-process
+    pool and the next arm of the same URDF reuses it. Nothing carries over: the
+    simulation is kinematic, and every driver sets all joints before reading.
+    """
+
+    _pool: ClassVar[dict[str, list[tuple[int, int]]]] = {}
 
     def __init__(self, urdf: Path) -> None:
-        self.client = pb.connect(pb.DIRECT)
-        self.body = pb.loadURDF(str(urdf), useFixedBase=True, physicsClientId=self.client)
+        self._key = str(Path(urdf).resolve())
+        free = self._pool.get(self._key)
+        while free:
+            client, body = free.pop()
+            if pb.isConnected(client):
+                self.client, self.body = client, body
+                break
+        else:
+            self.client = pb.connect(pb.DIRECT)
+            self.body = pb.loadURDF(str(urdf), useFixedBase=True, physicsClientId=self.client)
         self.joints: list[int] = []
         self.links: dict[str, int] = {}
         for j in range(pb.getNumJoints(self.body, physicsClientId=self.client)):
@@ -70,8 +87,10 @@ class PyBulletArm:
             self.links[info[12].decode()] = j
 
     def set_q(self, q: Array) -> None:
-        for j, qi in zip(self.joints, q, strict=True):
-            pb.resetJointState(self.body, j, float(qi), physicsClientId=self.client)
+        # One call for all joints (one round trip into PyBullet instead of n).
+        pb.resetJointStatesMultiDof(
+            self.body, self.joints, [[float(qi)] for qi in q], physicsClientId=self.client
+        )
 
     def get_q(self) -> Array:
         states = pb.getJointStates(self.body, self.joints, physicsClientId=self.client)
@@ -86,6 +105,12 @@ class PyBulletArm:
         return homogeneous(R, np.array(st[4]))
 
     def close(self) -> None:
+        """Give the client back to the pool (``disconnect()`` ends it for good)."""
+        if self.client >= 0 and pb.isConnected(self.client):
+            self._pool.setdefault(self._key, []).append((self.client, self.body))
+        self.client = -1
+
+    def disconnect(self) -> None:
         if self.client >= 0 and pb.isConnected(self.client):
             pb.disconnect(self.client)
         self.client = -1

@@ -10,9 +10,10 @@ drivers register a factory ``(RunConfig) -> Driver`` in the entry-point group
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
@@ -96,13 +97,19 @@ class UnknownDriverError(LookupError):
     pass
 
 
+@functools.cache
+def _entry_points() -> dict[str, EntryPoint]:
+    # Scanning installed distributions costs ~1.5 ms: once per process, not per episode.
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
 def available_drivers() -> dict[str, str]:
     """Installed drivers: name -> 'module:attr'."""
-    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    return {name: ep.value for name, ep in _entry_points().items()}
 
 
 def load_driver_factory(name: str) -> DriverFactory:
-    eps = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    eps = _entry_points()
     if name not in eps:
         known = ", ".join(sorted(eps)) or "(none installed)"
         raise UnknownDriverError(f"unknown driver {name!r}; known drivers: {known}")

@@ -25,6 +25,14 @@ class DHRow:
     offset: float = 0.0
     sign: float = 1.0
 
+    @property
+    def cos_alpha(self) -> float:
+        return math.cos(self.alpha)
+
+    @property
+    def sin_alpha(self) -> float:
+        return math.sin(self.alpha)
+
 
 def dh_matrix(a: float, d: float, alpha: float, theta: float) -> Array:
     ct, st = math.cos(theta), math.sin(theta)
@@ -75,14 +83,53 @@ class DHChain:
         return J
 
     def eJe(self, q: Array) -> Array:
-        """Jacobian in the end-effector frame: [[eRf, 0], [0, eRf]] fJe (22)."""
-        fr = self.frames(q)
-        fMe = fr[-1] @ self.tool
-        p_e = fMe[:3, 3]
-        eRf = fMe[:3, :3].T
+        """Jacobian in the end-effector frame: [[eRf, 0], [0, eRf]] fJe (22).
+
+        On the hot path of every iteration, so it is written on Python floats:
+        ~6x cheaper than the same algebra on 3-vectors in NumPy (``fJe`` is the
+        readable version; a test checks both against finite differences).
+        """
+        b = self.base
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(v) for v in b[:3, :3].reshape(-1))
+        px, py, pz = float(b[0, 3]), float(b[1, 3]), float(b[2, 3])
+        cols: list[tuple[float, ...]] = []
+        for r, qi in zip(self.rows, q, strict=True):
+            sg = r.sign
+            cols.append((r02 * sg, r12 * sg, r22 * sg, px, py, pz))
+            th = sg * float(qi) + r.offset
+            ct, st = math.cos(th), math.sin(th)
+            ca, sa = r.cos_alpha, r.sin_alpha
+            # A = Rz(th) Tz(d) Tx(a) Rx(alpha): columns x = (ct, st, 0), y = (-st ca, ct ca, sa),
+            # z = (st sa, -ct sa, ca), origin (a ct, a st, d); then R <- R A[:3,:3], p <- p + R A[:3,3].
+            ox, oy, oz = r.a * ct, r.a * st, r.d
+            px, py, pz = (
+                px + r00 * ox + r01 * oy + r02 * oz,
+                py + r10 * ox + r11 * oy + r12 * oz,
+                pz + r20 * ox + r21 * oy + r22 * oz,
+            )
+            yx, yy, zx, zy = -st * ca, ct * ca, st * sa, -ct * sa
+            r00, r01, r02 = r00 * ct + r01 * st, r00 * yx + r01 * yy + r02 * sa, r00 * zx + r01 * zy + r02 * ca
+            r10, r11, r12 = r10 * ct + r11 * st, r10 * yx + r11 * yy + r12 * sa, r10 * zx + r11 * zy + r12 * ca
+            r20, r21, r22 = r20 * ct + r21 * st, r20 * yx + r21 * yy + r22 * sa, r20 * zx + r21 * zy + r22 * ca
+        R = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]])
+        Re = R @ self.tool[:3, :3]
+        pe = np.array([px, py, pz]) + R @ self.tool[:3, 3]
+        ex, ey, ez = float(pe[0]), float(pe[1]), float(pe[2])
+        # Base-frame columns [z_i x (p_e - p_i); z_i], then one product with eRf = Re^T.
+        fJ = np.array(
+            [
+                (
+                    zy * (ez - qz) - zz * (ey - qy),
+                    zz * (ex - qx) - zx * (ez - qz),
+                    zx * (ey - qy) - zy * (ex - qx),
+                    zx,
+                    zy,
+                    zz,
+                )
+                for zx, zy, zz, qx, qy, qz in cols
+            ]
+        )
         J = np.empty((6, self.n))
-        for i, r in enumerate(self.rows):
-            z = fr[i][:3, 2] * r.sign
-            J[:3, i] = eRf @ np.cross(z, p_e - fr[i][:3, 3])
-            J[3:, i] = eRf @ z
+        J[:3] = Re.T @ fJ[:, :3].T
+        J[3:] = Re.T @ fJ[:, 3:].T
         return J

@@ -58,7 +58,8 @@ def build_controller(cfg: RunConfig, driver: Driver, target: Target) -> Controll
 
 
 def _finite(*arrays: np.ndarray | None) -> bool:
-    return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
+    # A sum is finite iff every term is (NaN and Inf propagate); one reduction per array.
+    return all(a is None or math.isfinite(float(np.add.reduce(a, None))) for a in arrays)
 
 
 def run_loop(

@@ -57,6 +57,7 @@ class MetricsAccumulator:
         self.d0: float | None = None
         self.d_min = math.inf
         self.d_max = -math.inf
+        self._last: Array | None = None
 
     def observe_pose(self, cMo: Array | None) -> None:
         if cMo is None:
@@ -64,12 +65,11 @@ class MetricsAccumulator:
         d = float(cMo[2, 3])
         if self.d0 is None:
             self.d0 = d
-        self.d_min = min(self.d_min, d)
-        self.d_max = max(self.d_max, d)
-        t_err = np.linalg.norm(cMo[:3, 3] - self.cdMo[:3, 3])
-        r_err = rotation_angle(cMo[:3, :3] @ self.cdMo[:3, :3].T)
-        self.m.final_translation_mm = float(t_err * 1e3)
-        self.m.final_rotation_deg = math.degrees(r_err)
+        if d < self.d_min:
+            self.d_min = d
+        if d > self.d_max:
+            self.d_max = d
+        self._last = cMo  # the final pose error is computed once, in finish()
 
     def step(self, sigma: int, err_norm: float, cond: float, cmd: Array, applied: Array, tie: bool) -> None:
         m = self.m
@@ -93,6 +93,12 @@ class MetricsAccumulator:
         m.peak_energy = max(m.peak_energy, float(applied @ applied))
 
     def finish(self) -> Metrics:
+        last = self._last
+        if last is not None:
+            t_err = np.linalg.norm(last[:3, 3] - self.cdMo[:3, 3])
+            r_err = rotation_angle(last[:3, :3] @ self.cdMo[:3, :3].T)
+            self.m.final_translation_mm = float(t_err * 1e3)
+            self.m.final_rotation_deg = math.degrees(r_err)
         if self.d0 is not None:
             hi, lo = max(self.d0, self.d_star), min(self.d0, self.d_star)
             self.m.retreat_m = max(0.0, self.d_max - hi)
