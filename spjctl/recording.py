@@ -34,6 +34,7 @@ from spjctl import __version__
 from spjctl.config import RunConfig, config_to_dict
 from spjctl.driver import DriverInfo
 from spjctl.geometry import quaternion_from_matrix
+from spjctl.mcap_writer import LeanMcapWriter
 from spjctl.sink import IterationRecord
 
 SCHEMA_VERSION = 1
@@ -201,8 +202,9 @@ class McapRecorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "wb")
-        self._w = Writer(self._f, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
-        self._w.start(profile="", library=f"spjctl {__version__}")
+        # The lean writer (spjctl.mcap_writer): mcap's Writer.add_message alone cost
+        # ~21 us per iteration, over the recorder's 10 % budget; the file is the same format.
+        self._w = LeanMcapWriter(self._f, chunk_size=256 * 1024, library=f"spjctl {__version__}")
         self.law = cfg.controller.law
         self.flush_period = cfg.record.flush_period_s
         self.image_every = cfg.record.image_every

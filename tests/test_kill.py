@@ -52,9 +52,10 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
     p, t_created = start_realtime_run(log)
     time.sleep(3.5)
     t_kill = time.monotonic()
+    assert p.poll() is None, p.communicate()  # still running when killed
     os.kill(p.pid, signal.SIGKILL)
-    p.communicate(timeout=30)
-    assert p.returncode == -signal.SIGKILL
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == -signal.SIGKILL, (p.returncode, err)
     data = read_log(log)
     assert not data.complete and data.problems  # never finalized...
     obs = data.topic(T_OBS)
