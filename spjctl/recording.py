@@ -179,8 +179,7 @@ def versions() -> dict[str, str]:
     return out
 
 
-def _tf(t: float, parent: str, child: str, M: np.ndarray) -> dict[str, Any]:
-    ns = _ns(t)
+def _tf(ns: int, parent: str, child: str, M: np.ndarray) -> dict[str, Any]:
     qx, qy, qz, qw = quaternion_from_matrix(M[:3, :3])
     return {
         "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
@@ -192,7 +191,8 @@ def _tf(t: float, parent: str, child: str, M: np.ndarray) -> dict[str, Any]:
 
 
 def _flat(a: np.ndarray | None) -> Any:
-    return None if a is None else np.ascontiguousarray(a, dtype=np.float64).reshape(-1)
+    # ravel() is a view of a contiguous array and a copy otherwise: orjson needs C order.
+    return None if a is None else a.ravel()
 
 
 class McapRecorder:
@@ -239,10 +239,11 @@ class McapRecorder:
         self._last_flush = time.monotonic()
         self._t = 0.0
         self._closed = False
+        self._target_M: np.ndarray | None = None
+        self._target_tf: dict[str, Any] | None = None
 
     # -- Sink -------------------------------------------------------------
-    def _add(self, topic: str, t: float, payload: bytes) -> None:
-        ns = _ns(t)
+    def _add(self, topic: str, ns: int, payload: bytes) -> None:
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
         self._w.add_message(self._ch[topic], log_time=ns, data=payload, publish_time=ns, sequence=seq)
@@ -250,9 +251,10 @@ class McapRecorder:
     def iteration(self, rec: IterationRecord) -> None:
         obs, out, t = rec.obs, rec.out, rec.obs.t
         self._t = t
+        ns = _ns(t)
         self._add(
             T_OBS,
-            t,
+            ns,
             _dumps(
                 {
                     "k": rec.k,
@@ -288,11 +290,15 @@ class McapRecorder:
                 "held": False,
             }
             cmd = out.qdot
-        self._add(T_CTRL, t, _dumps(ctrl))
-        self._add(T_CMD, t, _dumps({"k": rec.k, "t": t, "qdot_cmd": _flat(cmd), "qdot_applied": _flat(rec.applied)}))
+        self._add(T_CTRL, ns, _dumps(ctrl))
+        self._add(T_CMD, ns, _dumps({"k": rec.k, "t": t, "qdot_cmd": _flat(cmd), "qdot_applied": _flat(rec.applied)}))
         if obs.fMc_true is not None and obs.fMo_true is not None:
-            tfs = [_tf(t, "world", "camera", obs.fMc_true), _tf(t, "world", "target", obs.fMo_true)]
-            self._add(T_TF, t, _dumps({"transforms": tfs}))
+            if self._target_tf is None or self._target_M is not obs.fMo_true:
+                # The target does not move: convert its pose once (only the stamp changes).
+                self._target_M, self._target_tf = obs.fMo_true, _tf(ns, "world", "target", obs.fMo_true)
+            stamp = {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+            tfs = [_tf(ns, "world", "camera", obs.fMc_true), {**self._target_tf, "timestamp": stamp}]
+            self._add(T_TF, ns, _dumps({"transforms": tfs}))
         if obs.image is not None and self.image_every and rec.k % self.image_every == 0:
             self.image(t, obs.image, obs.corners_px)
         now = time.monotonic()
@@ -318,11 +324,11 @@ class McapRecorder:
             "data": base64.b64encode(jpg.tobytes()).decode(),
             "format": "jpeg",
         }
-        self._add(T_IMAGE, t, _dumps(msg))
+        self._add(T_IMAGE, ns, _dumps(msg))
 
     def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
         t = t if math.isfinite(t) else self._t
-        self._add(T_EVENT, t, _dumps({"t": t, "kind": kind, "data": data}))
+        self._add(T_EVENT, _ns(t), _dumps({"t": t, "kind": kind, "data": data}))
         self._w.flush()  # events are rare and matter: make them durable at once
         self._last_flush = time.monotonic()
 
