@@ -240,7 +240,7 @@ class McapRecorder:
         self._t = 0.0
         self._closed = False
         self._target_M: np.ndarray | None = None
-        self._target_tf: dict[str, Any] | None = None
+        self._pending: list[IterationRecord] = []
 
     # -- Sink -------------------------------------------------------------
     def _add(self, topic: str, ns: int, payload: bytes) -> None:
@@ -249,8 +249,30 @@ class McapRecorder:
         self._w.add_message(self._ch[topic], log_time=ns, data=payload, publish_time=ns, sequence=seq)
 
     def iteration(self, rec: IterationRecord) -> None:
+        """Queue one iteration; it is encoded and written at the next drain.
+
+        Encoding in bulk, at most every ``record.flush_period_s`` (or 256
+        iterations), costs less than half of encoding each iteration between
+        the simulator's and the solver's calls (measured: the per-iteration
+        path cost ~50 us inside the loop against ~18 us in isolation). The
+        records hold the loop's own arrays, which the loop never mutates.
+        """
+        self._t = rec.obs.t
+        self._pending.append(rec)
+        if rec.obs.image is not None:
+            self._drain()  # frames are large: do not hold them
+        if len(self._pending) >= 256 or time.monotonic() - self._last_flush >= self.flush_period:
+            self._drain()
+            self._w.flush()
+            self._last_flush = time.monotonic()
+
+    def _drain(self) -> None:
+        pending, self._pending = self._pending, []
+        for rec in pending:
+            self._encode(rec)
+
+    def _encode(self, rec: IterationRecord) -> None:
         obs, out, t = rec.obs, rec.out, rec.obs.t
-        self._t = t
         ns = _ns(t)
         self._add(
             T_OBS,
@@ -292,19 +314,16 @@ class McapRecorder:
             cmd = out.qdot
         self._add(T_CTRL, ns, _dumps(ctrl))
         self._add(T_CMD, ns, _dumps({"k": rec.k, "t": t, "qdot_cmd": _flat(cmd), "qdot_applied": _flat(rec.applied)}))
-        if obs.fMc_true is not None and obs.fMo_true is not None:
-            if self._target_tf is None or self._target_M is not obs.fMo_true:
-                # The target does not move: convert its pose once (only the stamp changes).
-                self._target_M, self._target_tf = obs.fMo_true, _tf(ns, "world", "target", obs.fMo_true)
-            stamp = {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-            tfs = [_tf(ns, "world", "camera", obs.fMc_true), {**self._target_tf, "timestamp": stamp}]
+        if obs.fMc_true is not None:
+            tfs = [_tf(ns, "world", "camera", obs.fMc_true)]
+            if obs.fMo_true is not None and obs.fMo_true is not self._target_M:
+                # The target does not move: its transform goes out once (and again if it
+                # ever changes); Foxglove keeps the latest transform of each frame.
+                self._target_M = obs.fMo_true
+                tfs.append(_tf(ns, "world", "target", obs.fMo_true))
             self._add(T_TF, ns, _dumps({"transforms": tfs}))
         if obs.image is not None and self.image_every and rec.k % self.image_every == 0:
             self.image(t, obs.image, obs.corners_px)
-        now = time.monotonic()
-        if now - self._last_flush >= self.flush_period:
-            self._w.flush()
-            self._last_flush = now
 
     def image(self, t: float, gray: np.ndarray, corners_px: np.ndarray | None = None) -> None:
         import cv2
@@ -327,10 +346,12 @@ class McapRecorder:
         self._add(T_IMAGE, ns, _dumps(msg))
 
     def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
+        self._drain()  # keep the file in time order
         t = t if math.isfinite(t) else self._t
         self._add(T_EVENT, _ns(t), _dumps({"t": t, "kind": kind, "data": data}))
-        self._w.flush()  # events are rare and matter: make them durable at once
-        self._last_flush = time.monotonic()
+        if kind == "safety_stop":  # the arm was stopped: make the reason durable at once
+            self._w.flush()
+            self._last_flush = time.monotonic()
 
     # -- lifetime ---------------------------------------------------------
     def close(self) -> None:
@@ -338,6 +359,7 @@ class McapRecorder:
             return
         self._closed = True
         try:
+            self._drain()
             self._w.finish()
         finally:
             self._f.close()

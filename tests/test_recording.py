@@ -23,7 +23,8 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def log180(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int]:
     p = tmp_path_factory.mktemp("rec") / "r180.mcap"
-    res, _ = run_episode(load_config(None), p)
+    # Flush often so the file has several chunks to damage and truncate.
+    res, _ = run_episode(load_config(None, ["record.flush_period_s=0.002"]), p)
     assert res.converged
     return p, res.metrics.iterations
 
