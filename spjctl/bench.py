@@ -408,15 +408,18 @@ def bench_recording(repeat: int) -> dict[str, Any]:
             return time.perf_counter() - t0
 
         rec()
-        # Interleave so drifting machine load hits both alike.
-        nulls, recs = [], []
-        for _ in range(repeat):
-            nulls.append(null())
-            recs.append(rec())
+        # Paired samples: each recorded run between two unrecorded ones, so drifting
+        # machine load hits both alike; the overhead is the median of the differences.
+        nulls, recs, diffs = [], [], []
+        for _ in range(max(repeat, 15)):
+            a, b, c = null(), rec(), null()
+            nulls.append((a + c) / 2)
+            recs.append(b)
+            diffs.append(b - (a + c) / 2)
         size = path.stat().st_size
         oc = measure_runs(open_close, repeat)
     n_med, r_med = statistics.median(nulls), statistics.median(recs)
-    over = r_med - n_med
+    over = statistics.median(diffs)
     return {
         "iteration_null_us": n_med * 1e6,
         "iteration_recording_us": r_med * 1e6,
