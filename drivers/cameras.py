@@ -17,6 +17,7 @@ from typing import Literal, Protocol
 import cv2
 import numpy as np
 
+from spjctl.config import RunConfig
 from spjctl.geometry import homogeneous, inv_h
 from spjctl.target import project
 
@@ -120,3 +121,18 @@ class AnalyticCamera:
         # Depths are the true ones, as in ViSP's simulated features; the pose
         # estimate serves switching (delta) and MESM's T.
         return CameraReading(s, Z, cMo)
+
+
+def camera_intrinsics(cfg: RunConfig, default_640: tuple[float, float, float, float]) -> Intrinsics:
+    """Configured intrinsics, else the default scaled to the configured resolution."""
+    c = cfg.camera
+    sx, sy = c.width / 640.0, c.height / 480.0
+    px, py, u0, v0 = default_640
+    return Intrinsics(
+        c.px if c.px is not None else px * sx,
+        c.py if c.py is not None else py * sy,
+        c.u0 if c.u0 is not None else u0 * sx,
+        c.v0 if c.v0 is not None else v0 * sy,
+        c.width,
+        c.height,
+    )

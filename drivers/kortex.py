@@ -285,22 +285,6 @@ class KortexArm:
         self.session = None
 
 
-def _intrinsics(cfg: RunConfig, default_640: tuple[float, float, float, float]):  # -> Intrinsics
-    from drivers.cameras import Intrinsics
-
-    c = cfg.camera
-    sx, sy = c.width / 640.0, c.height / 480.0
-    px, py, u0, v0 = default_640
-    return Intrinsics(
-        c.px if c.px is not None else px * sx,
-        c.py if c.py is not None else py * sy,
-        c.u0 if c.u0 is not None else u0 * sx,
-        c.v0 if c.v0 is not None else v0 * sy,
-        c.width,
-        c.height,
-    )
-
-
 class KortexDriver:
     """Driver (spjctl.driver) over a Kortex arm: Jaco-2 kinematics and a camera."""
 
@@ -335,11 +319,11 @@ class KortexDriver:
 
             self.camera: Any = OpenCvCamera(cfg, target.points_o)
         elif camera_kind == "analytic":
-            from drivers.cameras import AnalyticCamera
+            from drivers.cameras import AnalyticCamera, camera_intrinsics
 
             self.camera = AnalyticCamera(
                 target.points_o,
-                _intrinsics(cfg, jaco2.INTRINSICS_640),
+                camera_intrinsics(cfg, jaco2.INTRINSICS_640),
                 cfg.camera.noise_px,
                 cfg.camera.pose_source,
                 cfg.seed,

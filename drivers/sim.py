@@ -16,7 +16,7 @@ from typing import ClassVar
 import numpy as np
 
 from drivers._pybullet import pb
-from drivers.cameras import AnalyticCamera, Intrinsics, SimCamera
+from drivers.cameras import AnalyticCamera, SimCamera, camera_intrinsics
 from spjctl.config import RunConfig
 from spjctl.driver import DriverInfo, Observation
 from spjctl.geometry import homogeneous, inv_h
@@ -39,21 +39,6 @@ class ArmModel:
     q0: Array
     roll_joint: int
     intrinsics_640: tuple[float, float, float, float]
-
-
-def camera_intrinsics(cfg: RunConfig, default_640: tuple[float, float, float, float]) -> Intrinsics:
-    """Configured intrinsics, else the default scaled to the configured resolution."""
-    c = cfg.camera
-    sx, sy = c.width / 640.0, c.height / 480.0
-    px, py, u0, v0 = default_640
-    return Intrinsics(
-        c.px if c.px is not None else px * sx,
-        c.py if c.py is not None else py * sy,
-        c.u0 if c.u0 is not None else u0 * sx,
-        c.v0 if c.v0 is not None else v0 * sy,
-        c.width,
-        c.height,
-    )
 
 
 class PyBulletArm:
