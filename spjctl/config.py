@@ -188,6 +188,9 @@ class RecordConfig(_Model):
     path: str | None = None
     flush_period_s: float = Field(1.0, gt=0)
     image_every: int = Field(5, ge=0)
+    #: "process": JSON encoding, compression and file writing in a forked writer process
+    #: (falls back to "inline" where no child can be made, e.g. daemonic workers).
+    writer: Literal["process", "inline"] = "process"
 
 
 class SafetyConfig(_Model):

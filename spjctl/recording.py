@@ -16,9 +16,16 @@ chunk. Problems are collected as one-line strings.
 from __future__ import annotations
 
 import base64
+import contextlib
+import gc
 import math
+import os
+import pickle
 import platform
+import signal
+import threading
 import time
+import traceback
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -179,13 +186,14 @@ def versions() -> dict[str, str]:
     return out
 
 
-def _tf(ns: int, parent: str, child: str, M: np.ndarray) -> dict[str, Any]:
-    qx, qy, qz, qw = quaternion_from_matrix(M[:3, :3])
+def _tf(ns: int, parent: str, child: str, m: np.ndarray) -> dict[str, Any]:
+    """One foxglove FrameTransform from a homogeneous transform, ``m`` flat (16,) row-major."""
+    qx, qy, qz, qw = quaternion_from_matrix(m.reshape(4, 4)[:3, :3])
     return {
         "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
         "parent_frame_id": parent,
         "child_frame_id": child,
-        "translation": {"x": float(M[0, 3]), "y": float(M[1, 3]), "z": float(M[2, 3])},
+        "translation": {"x": float(m[3]), "y": float(m[7]), "z": float(m[11])},
         "rotation": {"x": qx, "y": qy, "z": qz, "w": qw},
     }
 
@@ -195,37 +203,355 @@ def _flat(a: np.ndarray | None) -> Any:
     return None if a is None else a.ravel()
 
 
-class McapRecorder:
-    """Sink that writes one run to an MCAP file; a context manager that always finalizes."""
+def _image_payload(t: float, gray: np.ndarray, corners_px: np.ndarray | None) -> tuple[int, bytes] | None:
+    """The /camera/image message of one frame (JPEG, corners drawn); None if encoding failed."""
+    import cv2
 
-    def __init__(self, path: str | Path, cfg: RunConfig, info: DriverInfo) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "wb")
+    img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR) if gray.ndim == 2 else gray.copy()
+    if corners_px is not None:
+        for i, (u, v) in enumerate(corners_px):
+            cv2.circle(img, (int(round(u)), int(round(v))), 4, (0, 0, 255), -1)
+            cv2.putText(img, str(i), (int(u) + 5, int(v) - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 255))
+    ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    if not ok:
+        return None
+    ns = _ns(t)
+    msg = {
+        "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
+        "frame_id": "camera",
+        "data": base64.b64encode(jpg.tobytes()).decode(),
+        "format": "jpeg",
+    }
+    return ns, _dumps(msg)
+
+
+#: The arrays of one iteration row, in this order (flat float64, or None):
+#: q, s, Z, cMo, eJe, cMo_true, qdot_cmd (None when held), qdot_applied, fMc_true, fMo_true
+#: (fMo_true only when its transform must be written).
+N_ARRAYS = 10
+
+
+class _LogWriter:
+    """The file side of a recording: the MCAP file, its channels and sequence numbers, and the
+    one encoding of an iteration row into messages. It runs in the loop's process (inline
+    writer) or in the writer process; both produce the same bytes from the same rows."""
+
+    def __init__(self, path: Path, law: str, meta: dict[str, dict[str, str]]) -> None:
+        self._f = open(path, "wb")
         # The lean writer (spjctl.mcap_writer): mcap's Writer.add_message alone cost
         # ~21 us per iteration, over the recorder's 10 % budget; the file is the same format.
         self._w = LeanMcapWriter(self._f, chunk_size=256 * 1024, library=f"spjctl {__version__}")
-        self.law = cfg.controller.law
-        self.flush_period = cfg.record.flush_period_s
-        self.image_every = cfg.record.image_every
+        self.law = law
         self._ch: dict[str, int] = {}
         for topic, (name, schema) in SCHEMAS.items():
             sid = self._w.register_schema(name=name, encoding="jsonschema", data=_dumps(schema))
             self._ch[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         self._seq: dict[str, int] = dict.fromkeys(SCHEMAS, 0)
-        self._w.add_metadata(
-            "spjctl",
-            {
+        for name, data in meta.items():
+            self._w.add_metadata(name, data)
+        self._w.flush()
+        self._done = False
+
+    def add(self, topic: str, ns: int, payload: bytes) -> None:
+        seq = self._seq[topic]
+        self._seq[topic] = seq + 1
+        self._w.add_message(self._ch[topic], log_time=ns, data=payload, publish_time=ns, sequence=seq)
+
+    def row(self, head: tuple[Any, ...], a: list[Any]) -> None:
+        """Messages of one iteration: ``head`` = (k, t, valid, reason, out, image), ``a`` the
+        :data:`N_ARRAYS` flat arrays; ``out`` = (sigma, mode, lam, delta, err_norm, err_inf,
+        cond, rank, tie_break) of the control law (10)/(19), or None when the step held."""
+        k, t, valid, reason, out, image = head
+        ns = _ns(t)
+        self.add(
+            T_OBS,
+            ns,
+            _dumps(
+                {
+                    "k": k,
+                    "t": t,
+                    "q": a[0],
+                    "s": a[1],
+                    "Z": a[2],
+                    "cMo": a[3],
+                    "valid": valid,
+                    "reason": reason,
+                    "eJe": a[4],
+                    "cMo_true": a[5],
+                }
+            ),
+        )
+        if out is None:
+            ctrl: dict[str, Any] = {"k": k, "t": t, "law": self.law, "held": True}
+            cmd = np.zeros_like(a[7])
+        else:
+            sigma, mode, lam, delta, err_norm, err_inf, cond, rank, tie_break = out
+            ctrl = {
+                "k": k,
+                "t": t,
+                "law": self.law,
+                "sigma": sigma,
+                "mode": mode,
+                "lam": lam,
+                "delta_deg": math.degrees(delta),
+                "err_norm": err_norm,
+                "err_inf": err_inf,
+                "cond": cond,
+                "rank": rank,
+                "tie_break": tie_break,
+                "held": False,
+            }
+            cmd = a[6]
+        self.add(T_CTRL, ns, _dumps(ctrl))
+        self.add(T_CMD, ns, _dumps({"k": k, "t": t, "qdot_cmd": cmd, "qdot_applied": a[7]}))
+        if a[8] is not None:
+            tfs = [_tf(ns, "world", "camera", a[8])]
+            if a[9] is not None:
+                tfs.append(_tf(ns, "world", "target", a[9]))
+            self.add(T_TF, ns, _dumps({"transforms": tfs}))
+        if image is not None:
+            self.add(T_IMAGE, *image)
+
+    def apply(self, op: tuple[Any, ...]) -> None:
+        """A tail operation of a batch: ("m", topic, ns, payload) | ("f",) flush | ("c",) finish."""
+        if op[0] == "m":
+            self.add(op[1], op[2], op[3])
+        elif op[0] == "f":
+            self._w.flush()
+        elif op[0] == "c":
+            self.finish()
+
+    def finish(self) -> None:
+        if self._done:
+            return
+        self._done = True
+        try:
+            self._w.finish()
+        finally:
+            self._f.close()
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _pack(rows: list[tuple[tuple[Any, ...], tuple[Any, ...]]]) -> tuple[list[Any], list[Any], bytes]:
+    """Rows -> (heads, sizes, blob) for the writer process: the float64 arrays' bytes joined in
+    one buffer, ``sizes`` the length of each (-1 for None; an array of another dtype travels
+    as itself, so its JSON is unchanged)."""
+    heads: list[Any] = []
+    sizes: list[Any] = []
+    parts: list[bytes] = []
+    for head, arrays in rows:
+        heads.append(head)
+        for a in arrays:
+            if a is None:
+                sizes.append(-1)
+            elif a.dtype is _F64 or a.dtype == _F64:
+                sizes.append(a.size)
+                parts.append(a.tobytes())  # C order, like ravel()
+            else:
+                sizes.append(a.ravel())
+    return heads, sizes, b"".join(parts)
+
+
+def _unpack(heads: list[Any], sizes: list[Any], blob: bytes) -> Any:
+    """Inverse of :func:`_pack`: (head, arrays) per row, arrays as views of the blob."""
+    flat = np.frombuffer(blob, dtype=np.float64)
+    pos = j = 0
+    for head in heads:
+        arrays: list[Any] = []
+        for n in sizes[j : j + N_ARRAYS]:
+            if n.__class__ is not int:
+                arrays.append(n)
+            elif n < 0:
+                arrays.append(None)
+            else:
+                arrays.append(flat[pos : pos + n])
+                pos += n
+        j += N_ARRAYS
+        yield head, arrays
+
+
+# ---------------------------------------------------------------------------
+# The writer process: one per process, forked at the first recorder and reused by the
+# next ones (fork costs ~3-5 ms in a process that holds PyBullet; an episode is ~40 ms).
+
+
+class _WriterProcess:
+    """A forked child that encodes, compresses and writes the batches of every recorder of
+    this process, in the order sent (one pipe). It ignores SIGINT/SIGTERM (Ctrl-C reaches
+    the whole process group: the loop's process handles it and closes its recorder) and
+    finalizes every open log when the pipe reaches EOF (the loop's process died)."""
+
+    def __init__(self) -> None:
+        from multiprocessing.connection import Connection
+
+        r_ops, w_ops = os.pipe()
+        r_ack, w_ack = os.pipe()
+        try:  # a whole batch (~1 KB per iteration) fits: the loop never waits on the child
+            import fcntl
+
+            fcntl.fcntl(w_ops, fcntl.F_SETPIPE_SZ, 1 << 20)
+        except (ImportError, AttributeError, OSError):
+            pass
+        pid = os.fork()
+        if pid == 0:  # the child: never returns into the caller's stack
+            code = 0
+            try:
+                os.close(w_ops)
+                os.close(r_ack)
+                _serve(Connection(r_ops, writable=False), Connection(w_ack, readable=False))
+            except BaseException:
+                traceback.print_exc()
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(r_ops)
+        os.close(w_ack)
+        self.pid = pid
+        self.owner = os.getpid()
+        self.tx = Connection(w_ops, readable=False)
+        self.rx = Connection(r_ack, writable=False)
+        self.lock = threading.Lock()
+        self.next_id = 0
+
+    def alive(self) -> bool:
+        if self.owner != os.getpid():
+            return False
+        try:
+            return os.waitpid(self.pid, os.WNOHANG) == (0, 0)
+        except ChildProcessError:
+            return False
+
+    def send(self, msg: tuple[Any, ...]) -> None:
+        self.tx.send_bytes(pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL))
+
+    def wait_ack(self, timeout: float) -> Any:
+        if not self.rx.poll(timeout):
+            raise TimeoutError(f"the log writer process did not answer within {timeout:.0f} s")
+        return pickle.loads(self.rx.recv_bytes())
+
+    def kill(self) -> None:
+        try:
+            os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+        except (ProcessLookupError, ChildProcessError):
+            pass
+        self.drop()
+
+    def drop(self) -> None:
+        """Close this process's ends (a forked child of the owner must not keep them open:
+        the writer would never see EOF)."""
+        for c in (self.tx, self.rx):
+            try:
+                c.close()
+            except OSError:
+                pass
+
+
+def _serve(rx: Any, tx: Any) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # The parent's objects were copied by fork: never collect (and finalize) any of them here.
+    gc.freeze()
+    writers: dict[int, _LogWriter] = {}
+    errors: dict[int, str] = {}
+    while True:
+        try:
+            msg = pickle.loads(rx.recv_bytes())
+        except EOFError:
+            break
+        rid = msg[1]
+        closing = False
+        try:
+            if msg[0] == "o":
+                writers[rid] = _LogWriter(Path(msg[2]), msg[3], msg[4])
+            else:
+                _, _, heads, sizes, blob, tail = msg
+                closing = any(op[0] == "c" for op in tail)
+                w = writers.get(rid)
+                if w is not None:
+                    for head, arrays in _unpack(heads, sizes, blob):
+                        w.row(head, arrays)
+                    for op in tail:
+                        w.apply(op)
+        except Exception as exc:
+            errors.setdefault(rid, f"{type(exc).__name__}: {exc}")
+            w = writers.pop(rid, None)
+            if w is not None:
+                with contextlib.suppress(Exception):
+                    w.finish()
+        if closing:
+            writers.pop(rid, None)
+            try:
+                tx.send_bytes(pickle.dumps(errors.pop(rid, None)))
+            except OSError:
+                pass
+    for w in writers.values():  # the loop's process is gone: finalize what it sent
+        with contextlib.suppress(Exception):
+            w.finish()
+
+
+_PROC: _WriterProcess | None = None
+_PROC_LOCK = threading.Lock()
+
+
+def _after_fork_in_child() -> None:
+    global _PROC
+    if _PROC is not None:
+        _PROC.drop()
+        _PROC = None
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+def _writer_process() -> _WriterProcess | None:
+    """This process's writer child, started on first use; None where none can be made
+    (daemonic workers such as Dask's or multiprocessing.Pool's, no fork, fork failed)."""
+    global _PROC
+    import multiprocessing
+
+    if not hasattr(os, "fork") or multiprocessing.current_process().daemon:
+        return None
+    with _PROC_LOCK:
+        if _PROC is not None and not _PROC.alive():
+            _PROC.drop()
+            _PROC = None
+        if _PROC is None:
+            try:
+                _PROC = _WriterProcess()
+            except OSError:
+                return None
+        return _PROC
+
+
+class McapRecorder:
+    """Sink that writes one run to an MCAP file; a context manager that always finalizes.
+
+    With ``record.writer = "process"`` (where a child can be forked) the loop's process only
+    queues the records and, at each drain, packs their numbers into one buffer sent to the
+    writer process, which encodes, compresses and writes them; ``close()`` returns when the
+    file is final. ``"inline"`` does all of it here. Both write the same bytes.
+    """
+
+    CLOSE_TIMEOUT_S = 60.0
+
+    def __init__(self, path: str | Path, cfg: RunConfig, info: DriverInfo) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.law = cfg.controller.law
+        self.flush_period = cfg.record.flush_period_s
+        self.image_every = cfg.record.image_every
+        meta = {
+            "spjctl": {
                 "schema_version": str(SCHEMA_VERSION),
                 "config": orjson.dumps(config_to_dict(cfg)).decode(),
                 "seed": str(cfg.seed),
                 "driver": cfg.driver,
                 "versions": orjson.dumps(versions()).decode(),
             },
-        )
-        self._w.add_metadata(
-            "driver_info",
-            {
+            "driver_info": {
                 "name": info.name,
                 "n_joints": str(info.n_joints),
                 "eMc": _dumps(_flat(info.eMc)).decode(),
@@ -234,20 +560,30 @@ class McapRecorder:
                 "qdot_max": _dumps(info.qdot_max).decode(),
                 "roll_joint": str(info.roll_joint),
             },
-        )
-        self._w.flush()
+        }
+        self._proc = _writer_process() if getattr(cfg.record, "writer", "inline") == "process" else None
+        self._lw: _LogWriter | None = None
+        if self._proc is None:
+            self._lw = _LogWriter(self.path, self.law, meta)
+        else:
+            # Created (or refused: permissions, ...) here, so errors reach the caller at once.
+            open(self.path, "wb").close()
+            with self._proc.lock:
+                self._rid = self._proc.next_id
+                self._proc.next_id += 1
+            self._proc.send(("o", self._rid, str(self.path), self.law, meta))
         self._last_flush = time.monotonic()
         self._t = 0.0
         self._closed = False
         self._target_M: np.ndarray | None = None
         self._pending: list[IterationRecord] = []
 
-    # -- Sink -------------------------------------------------------------
-    def _add(self, topic: str, ns: int, payload: bytes) -> None:
-        seq = self._seq[topic]
-        self._seq[topic] = seq + 1
-        self._w.add_message(self._ch[topic], log_time=ns, data=payload, publish_time=ns, sequence=seq)
+    @property
+    def writer(self) -> str:
+        """"process" or "inline": where the file is written."""
+        return "inline" if self._proc is None else "process"
 
+    # -- Sink -------------------------------------------------------------
     def iteration(self, rec: IterationRecord) -> None:
         """Queue one iteration; it is encoded and written at the next drain.
 
@@ -262,107 +598,84 @@ class McapRecorder:
         if rec.obs.image is not None:
             self._drain()  # frames are large: do not hold them
         if len(self._pending) >= 256 or time.monotonic() - self._last_flush >= self.flush_period:
-            self._drain()
-            self._w.flush()
+            self._drain(("f",))
             self._last_flush = time.monotonic()
 
-    def _drain(self) -> None:
-        pending, self._pending = self._pending, []
-        for rec in pending:
-            self._encode(rec)
-
-    def _encode(self, rec: IterationRecord) -> None:
-        obs, out, t = rec.obs, rec.out, rec.obs.t
-        ns = _ns(t)
-        self._add(
-            T_OBS,
-            ns,
-            _dumps(
-                {
-                    "k": rec.k,
-                    "t": t,
-                    "q": _flat(obs.q),
-                    "s": _flat(obs.s),
-                    "Z": _flat(obs.Z),
-                    "cMo": _flat(obs.cMo),
-                    "valid": obs.valid,
-                    "reason": obs.reason,
-                    "eJe": _flat(rec.eJe),
-                    "cMo_true": _flat(obs.cMo_true),
-                }
-            ),
-        )
-        if out is None:
-            ctrl: dict[str, Any] = {"k": rec.k, "t": t, "law": self.law, "held": True}
-            cmd = np.zeros_like(rec.applied)
-        else:
-            ctrl = {
-                "k": rec.k,
-                "t": t,
-                "law": self.law,
-                "sigma": out.sigma,
-                "mode": out.mode,
-                "lam": out.lam,
-                "delta_deg": math.degrees(out.delta),
-                "err_norm": out.err_norm,
-                "err_inf": out.err_inf,
-                "cond": out.cond,
-                "rank": out.rank,
-                "tie_break": out.tie_break,
-                "held": False,
-            }
-            cmd = out.qdot
-        self._add(T_CTRL, ns, _dumps(ctrl))
-        self._add(T_CMD, ns, _dumps({"k": rec.k, "t": t, "qdot_cmd": _flat(cmd), "qdot_applied": _flat(rec.applied)}))
-        if obs.fMc_true is not None:
-            tfs = [_tf(ns, "world", "camera", obs.fMc_true)]
-            if obs.fMo_true is not None and obs.fMo_true is not self._target_M:
-                # The target does not move: its transform goes out once (and again if it
-                # ever changes); Foxglove keeps the latest transform of each frame.
-                self._target_M = obs.fMo_true
-                tfs.append(_tf(ns, "world", "target", obs.fMo_true))
-            self._add(T_TF, ns, _dumps({"transforms": tfs}))
+    def _row(self, rec: IterationRecord) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+        """The numbers of one record, and what only this side can decide: whether the
+        target's transform goes out (the target does not move: once, and again if it ever
+        changes; Foxglove keeps the latest transform of each frame) and the frame's JPEG."""
+        obs, out = rec.obs, rec.out
+        fMc, fMo = obs.fMc_true, None
+        if fMc is not None and obs.fMo_true is not None and obs.fMo_true is not self._target_M:
+            fMo = self._target_M = obs.fMo_true
+        image = None
         if obs.image is not None and self.image_every and rec.k % self.image_every == 0:
-            self.image(t, obs.image, obs.corners_px)
+            image = _image_payload(obs.t, obs.image, obs.corners_px)
+        if out is None:
+            head = (rec.k, obs.t, obs.valid, obs.reason, None, image)
+            qdot = None
+        else:
+            o = (out.sigma, out.mode, out.lam, out.delta, out.err_norm, out.err_inf, out.cond, out.rank,
+                 out.tie_break)
+            head = (rec.k, obs.t, obs.valid, obs.reason, o, image)
+            qdot = out.qdot
+        return head, (obs.q, obs.s, obs.Z, obs.cMo, rec.eJe, obs.cMo_true, qdot, rec.applied, fMc, fMo)
+
+    def _drain(self, *tail: tuple[Any, ...]) -> None:
+        """Write (or send) the queued iterations, then the ``tail`` operations, in order."""
+        pending, self._pending = self._pending, []
+        rows = [self._row(rec) for rec in pending]
+        if self._lw is not None:
+            for head, arrays in rows:
+                self._lw.row(head, [_flat(a) for a in arrays])
+            for op in tail:
+                self._lw.apply(op)
+        elif rows or tail:
+            assert self._proc is not None
+            heads, sizes, blob = _pack(rows)
+            try:
+                self._proc.send(("b", self._rid, heads, sizes, blob, tail))
+            except OSError as exc:
+                raise OSError(f"{self.path}: the log writer process is gone ({exc})") from None
 
     def image(self, t: float, gray: np.ndarray, corners_px: np.ndarray | None = None) -> None:
-        import cv2
-
-        img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR) if gray.ndim == 2 else gray.copy()
-        if corners_px is not None:
-            for i, (u, v) in enumerate(corners_px):
-                cv2.circle(img, (int(round(u)), int(round(v))), 4, (0, 0, 255), -1)
-                cv2.putText(img, str(i), (int(u) + 5, int(v) - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 255))
-        ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
-        if not ok:
-            return
-        ns = _ns(t)
-        msg = {
-            "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
-            "frame_id": "camera",
-            "data": base64.b64encode(jpg.tobytes()).decode(),
-            "format": "jpeg",
-        }
-        self._add(T_IMAGE, ns, _dumps(msg))
+        msg = _image_payload(t, gray, corners_px)
+        if msg is not None:
+            self._drain(("m", T_IMAGE, *msg))
 
     def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
-        self._drain()  # keep the file in time order
         t = t if math.isfinite(t) else self._t
-        self._add(T_EVENT, _ns(t), _dumps({"t": t, "kind": kind, "data": data}))
+        op = ("m", T_EVENT, _ns(t), _dumps({"t": t, "kind": kind, "data": data}))
         if kind == "safety_stop":  # the arm was stopped: make the reason durable at once
-            self._w.flush()
+            self._drain(op, ("f",))
             self._last_flush = time.monotonic()
+        else:
+            self._drain(op)  # queued iterations first: the file stays in time order
 
     # -- lifetime ---------------------------------------------------------
     def close(self) -> None:
+        """Finalize the file; when this returns it is complete (both writers)."""
         if self._closed:
             return
         self._closed = True
-        try:
-            self._drain()
-            self._w.finish()
-        finally:
-            self._f.close()
+        if self._lw is not None:
+            try:
+                self._drain()
+            finally:
+                self._lw.finish()
+            return
+        proc = self._proc
+        assert proc is not None
+        with proc.lock:  # one close at a time: the answers come back in order
+            try:
+                self._drain(("c",))
+                err = proc.wait_ack(self.CLOSE_TIMEOUT_S)
+            except (OSError, EOFError, TimeoutError) as exc:
+                proc.kill()
+                raise OSError(f"{self.path}: the log writer process failed: {exc}") from None
+        if err is not None:
+            raise OSError(f"{self.path}: writing the log failed: {err}")
 
     def __enter__(self) -> McapRecorder:
         return self

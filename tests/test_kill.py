@@ -1,5 +1,6 @@
 """Killing a running `spjctl run` (real processes): SIGINT and SIGTERM finalize the log;
-after `kill -9` everything up to the last second is read back."""
+after `kill -9` everything up to the last second is read back (finalized by the writer
+process, which sees the loop's process die; with the inline writer, recovered)."""
 
 from __future__ import annotations
 
@@ -15,10 +16,10 @@ import pytest
 from spjctl.recording import T_CMD, T_EVENT, T_OBS, read_log, recover
 
 
-def start_realtime_run(log: Path) -> tuple[subprocess.Popen[str], float]:
+def start_realtime_run(log: Path, *more: str) -> tuple[subprocess.Popen[str], float]:
     """A 180 deg run paced in real time (dt = 40 ms, ~7 s); returns when the log exists."""
     p = subprocess.Popen(
-        [sys.executable, "-m", "spjctl", "run", "--log", str(log), "--set", "loop.realtime=true"],
+        [sys.executable, "-m", "spjctl", "run", "--log", str(log), "--set", "loop.realtime=true", *more],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -47,9 +48,10 @@ def test_sigint_and_sigterm_leave_a_finalized_log(tmp_path: Path, sig: signal.Si
     assert n > 10 and len(data.topic(T_CMD)) == n
 
 
-def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
+@pytest.mark.parametrize("writer", ["process", "inline"])
+def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, writer: str) -> None:
     log = tmp_path / "run.mcap"
-    p, t_created = start_realtime_run(log)
+    p, t_created = start_realtime_run(log, "--set", f"record.writer={writer}")
     time.sleep(3.5)
     t_kill = time.monotonic()
     assert p.poll() is None, p.communicate()  # still running when killed
@@ -57,7 +59,11 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
     _, err = p.communicate(timeout=30)
     assert p.returncode == -signal.SIGKILL, (p.returncode, err)
     data = read_log(log)
-    assert not data.complete and data.problems  # never finalized...
+    if writer == "process":
+        # The writer process got EOF when the loop's process died and finalized the file.
+        assert data.complete and not data.problems
+    else:
+        assert not data.complete and data.problems  # never finalized...
     obs = data.topic(T_OBS)
     assert obs, "nothing recovered"
     # ...but in real time the loop's clock t tracks the wall clock since the log was
