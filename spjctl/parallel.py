@@ -28,8 +28,8 @@ def run_item(item: dict[str, Any]) -> dict[str, Any]:
     try:
         cfg = validate(item["config"], f"episode {item['id']}")
         log = Path(item["log"]) if item.get("log") else None
-        if log is None:
-            cfg = cfg.model_copy(update={"record": cfg.record.model_copy(update={"enabled": False})})
+        # The item decides: a log path records the episode there, none records nothing.
+        cfg = cfg.model_copy(update={"record": cfg.record.model_copy(update={"enabled": log is not None})})
         result, path = run_episode(cfg, log)
         out.update(
             reason=result.reason, detail=result.detail, metrics=result.metrics.to_dict(), log=str(path or "")

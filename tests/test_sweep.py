@@ -161,3 +161,17 @@ def test_sweep_yaml_file_and_custom_law(tmp_path: Path) -> None:
     assert np.allclose(sw.x.values, [120, 140, 160])
     assert validate(sw.config_dict(sw.laws[1], 140.0, 0.0), "t").controller.epsilon_deg == 60.0
     assert validate(sw.config_dict(sw.laws[1], 140.0, 0.0), "t").loop.max_iterations == 50
+
+
+def test_record_writes_one_log_per_episode(tmp_path: Path) -> None:
+    import dataclasses
+
+    from spjctl.recording import read_log
+
+    sw = dataclasses.replace(
+        load_sweep(None, "scenario.roll_deg=90,180", "scenario.tilt_deg=0", "spjasm", None, []), record=True
+    )
+    run_sweep(sw, tmp_path, workers=1)
+    logs = sorted((tmp_path / "logs").glob("*.mcap"))
+    assert len(logs) == 2
+    assert all(read_log(p).complete for p in logs)
