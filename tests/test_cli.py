@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
+from cli_helpers import spjctl
 from typer.testing import CliRunner
 
 from spjctl.cli import app
@@ -13,11 +12,6 @@ from spjctl.cli import app
 runner = CliRunner()
 ROOT = Path(__file__).parent.parent
 
-
-def spjctl(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "spjctl", *args], capture_output=True, text=True, cwd=cwd or ROOT, timeout=120
-    )
 
 
 def test_invalid_config_value_names_file_and_field(tmp_path: Path) -> None:

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import math
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_helpers import one_line, spjctl
 from kortex_helpers import DEG, assert_stopped_once, fake_cfg, journal, run_fake, wire_deg
 
 from drivers import jaco2
@@ -29,16 +28,6 @@ from spjctl.recording import T_CMD
 ROOT = Path(__file__).parent.parent
 
 
-def spjctl(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "spjctl", *args], capture_output=True, text=True, cwd=ROOT, timeout=120
-    )
-
-
-def one_line(stderr: str) -> str:
-    lines = [ln for ln in stderr.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1, stderr
-    return lines[0]
 
 
 # -- the wire --------------------------------------------------------------------------

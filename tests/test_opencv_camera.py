@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from cli_helpers import one_line, spjctl
 
 from drivers.apriltag import TagDetector, official_tag_image, synth_frame, tag_features
 from drivers.opencv_camera import OpenCvCamera, load_calibration
@@ -34,16 +33,6 @@ def write_opencv_calib(path: Path, K: np.ndarray = K, dist: np.ndarray = DIST) -
     return path
 
 
-def spjctl(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "spjctl", *args], capture_output=True, text=True, cwd=ROOT, timeout=120
-    )
-
-
-def one_line(stderr: str) -> str:
-    lines = [ln for ln in stderr.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1, stderr
-    return lines[0]
 
 
 # -- calibration files ---------------------------------------------------------------------
