@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spjctl import laws
-from spjctl.config import ControllerConfig, GainConfig
+from spjctl.config import ConfigError, ControllerConfig, GainConfig
 from spjctl.geometry import inv_h, roll_error, twist_transform
 
 Array = np.ndarray
@@ -96,6 +96,7 @@ class Controller:
         self.epsilon = math.radians(cfg.epsilon_deg)
         self.hysteresis = math.radians(cfg.hysteresis_deg)
         self.sigma = 0
+        self._checked = False  # part Jacobian checked against the arm (first step)
         # Fast path (spjctl.fastpath): the reference's results (tested within 1e-12), ~5x cheaper.
         self._fast = None
         if cfg.fast_path:
@@ -134,9 +135,30 @@ class Controller:
         return (-1.0 if delta > 0.0 else 1.0) * sw
 
     def step(self, s: Array, Z: Array, cMo: Array | None, eJe: Array) -> ControlOutput:
+        if not self._checked:
+            self.check_part_jacobian(eJe)
         if self._fast is not None:
             return self._fast.step(s, Z, cMo, eJe)
         return self.reference_step(s, Z, cMo, eJe)
+
+    def check_part_jacobian(self, eJe: Array) -> None:
+        """Refuse a part Jacobian whose roll entry turns the camera the other way than the arm does.
+
+        J_p is the model of what the roll joint does to the camera; if its entry has the
+        opposite sign of the arm's own (cVe eJe)[5, j], every roll-first command turns the
+        camera away from the goal and RFM settles at 180 deg (measured on the Jaco-2).
+        """
+        self._checked = True
+        if not self.switching or self.tie_joint < 0:
+            return
+        j = self.tie_joint
+        w_model = float(self.cVe[5] @ self.J_p[:, j])
+        w_arm = float(self.cVe[5] @ eJe[:, j])
+        if w_model * w_arm < 0.0:
+            raise ConfigError(
+                f"controller.part_jacobian: the roll entry on joint {j + 1} turns the camera about its "
+                f"optical axis at {w_model:+.3g} per rad/s, the arm at {w_arm:+.3g}: flip its sign"
+            )
 
     def reference_step(self, s: Array, Z: Array, cMo: Array | None, eJe: Array) -> ControlOutput:
         """The step as the plain composition of spjctl.laws (the fast path's oracle)."""

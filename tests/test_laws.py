@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from spjctl import laws
-from spjctl.config import ControllerConfig
+from spjctl.config import ConfigError, ControllerConfig
 from spjctl.controller import SIGMA_FULL, SIGMA_RFM, Controller, make_gain
 from spjctl.geometry import homogeneous, inv_h, rot_z, twist_transform
 from spjctl.target import project, square_points
@@ -231,3 +231,14 @@ def test_every_law_reduces_a_small_error(law: str) -> None:
     L = laws.interaction_matrix(s, Z)
     e = laws.feature_error(s, S_STAR)
     assert e @ (L @ v) < 0
+
+
+def test_part_jacobian_with_the_wrong_roll_sign_is_refused() -> None:
+    eJe, _ = _viper_q0()
+    s, Z, cMo = rotated(math.radians(120))
+    # Joint 6 turns the camera about +z; an entry of -1 claims -z.
+    c = _controller(law="spjasm", part_jacobian=[{"joint": 6, "axis": "wz", "value": -1.0}])
+    with pytest.raises(ConfigError, match=r"part_jacobian.*flip its sign"):
+        c.step(s, Z, cMo, eJe)
+    ok = _controller(law="spjasm", alpha=2.0)
+    assert ok.step(s, Z, cMo, eJe).sigma == SIGMA_RFM
