@@ -154,7 +154,9 @@ class Controller:
         j = self.tie_joint
         w_model = float(self.cVe[5] @ self.J_p[:, j])
         w_arm = float(self.cVe[5] @ eJe[:, j])
-        if w_model * w_arm < 0.0:
+        # Only a clear reversal: a joint that barely rolls the camera (|w_arm| small, e.g.
+        # a general J_p on a non-roll joint) is the user's modelling choice, not a sign slip.
+        if w_model * w_arm < 0.0 and abs(w_arm) >= 0.5 * abs(w_model):
             raise ConfigError(
                 f"controller.part_jacobian: the roll entry on joint {j + 1} turns the camera about its "
                 f"optical axis at {w_model:+.3g} per rad/s, the arm at {w_arm:+.3g}: flip its sign"

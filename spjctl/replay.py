@@ -38,13 +38,7 @@ def _mat(v: list[float] | None, shape: tuple[int, ...]) -> np.ndarray | None:
 
 
 def log_config(data: LogData) -> RunConfig:
-    config = data.config
-    ctrl = config.get("controller")
-    if isinstance(ctrl, dict) and "fast_path" not in ctrl:
-        # Recorded before controller.fast_path existed: its commands came from the reference
-        # step. Replay through the same path so the comparison stays bit-exact.
-        config = {**config, "controller": {**ctrl, "fast_path": False}}
-    return validate(config, f"{data.path} (recorded config)")
+    return validate(data.config, f"{data.path} (recorded config)")
 
 
 def controller_from_log(data: LogData, cfg: RunConfig) -> Controller:
