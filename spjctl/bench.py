@@ -502,7 +502,7 @@ def bench_pinv(repeat: int) -> list[dict[str, Any]]:
     """Accuracy and cost of pseudo-inverse choices on ESM task Jacobians J_sm (8x6) near 180 deg.
 
     Error: max over the states of |u - u_exact| / |u_exact|, u = J^+ e, u_exact in exact
-    rational arithmetic; "vs reference" is the same against laws.pinv's bits.
+    rational arithmetic; "vs reference" is the same against laws.pinv_solve's bits.
     """
     from spjctl import fastpath, laws
     from spjctl.driver import make_driver
@@ -541,8 +541,9 @@ def bench_pinv(repeat: int) -> list[dict[str, Any]]:
         return Vt.T @ ((U.T @ e) / sv)
 
     methods: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
-        "laws.pinv (SVD gesdd, (V/σ)Uᵀ then ·e) = reference": lambda J, e: laws.pinv(J).J_pinv @ e,
+        "laws.pinv_solve (SVD gesdd, ((eᵀU)/σ)Vᵀ) = reference": lambda J, e: laws.pinv_solve(J, e)[0],
         "fastpath.pinv_solve (same gufunc, no wrapper)": lambda J, e: fastpath.pinv_solve(J, e)[0],
+        "laws.pinv matrix (V/σ)Uᵀ, then ·e": lambda J, e: laws.pinv(J).J_pinv @ e,
         "SVD, reordered V((Uᵀe)/σ)": svd_reordered,
         "lstsq (gelsd, rcond 1e-6)": lambda J, e: np.linalg.lstsq(J, e, rcond=laws.PINV_RCOND)[0],
         "QR (Householder) + triangular solve": qr_u,
@@ -554,7 +555,7 @@ def bench_pinv(repeat: int) -> list[dict[str, Any]]:
         err = ref_err = 0.0
         for _, J, e, exact in states:
             u = fn(J, e)
-            ref = laws.pinv(J).J_pinv @ e
+            ref = laws.pinv_solve(J, e)[0]
             err = max(err, float(np.linalg.norm(u - exact) / np.linalg.norm(exact)))
             ref_err = max(ref_err, float(np.linalg.norm(u - ref) / np.linalg.norm(ref)))
         J, e = states[1][1], states[1][2]

@@ -133,9 +133,21 @@ def pinv_matrix(J: Array, rcond: float = laws.PINV_RCOND) -> tuple[Array, int, f
 
 
 def pinv_solve(J: Array, e: Array, rcond: float = laws.PINV_RCOND) -> tuple[Array, int, float]:
-    """(J^+ e, rank, cond), bit-identical to ``laws.pinv(J).J_pinv @ e``."""
-    P, r, cond = pinv_matrix(J, rcond)
-    return P.dot(e), r, cond
+    """(J^+ e, rank, cond), bit-identical to :func:`spjctl.laws.pinv_solve`."""
+    U, sv, Vt = svd_reduced(J)
+    svl = sv.tolist()
+    s0 = svl[0]
+    if not math.isfinite(s0):
+        raise LinAlgError("SVD did not converge")
+    if s0 == 0.0:
+        return np.zeros(J.shape[1]), 0, math.inf
+    tol = rcond * s0
+    r = len(svl) if svl[-1] > tol else sum(1 for v in svl if v > tol)  # sorted descending
+    if r == len(svl):  # full rank, the usual case: no slicing
+        u = (e.dot(U) / sv).dot(Vt)
+    else:
+        u = (e.dot(U[:, :r]) / sv[:r]).dot(Vt[:r])
+    return u, r, s0 / svl[r - 1]
 
 
 def interaction_rows(sl: list[float], zl: list[float]) -> list[float]:

@@ -225,7 +225,10 @@ def test_svd_is_bit_identical_to_numpy_and_pinv_to_laws() -> None:
             P, r, c = fastpath.pinv_matrix(J)
             assert np.array_equal(p.J_pinv, P) and p.rank == r and p.cond == c
             e = rng.normal(size=shape[0])
-            assert np.array_equal(p.J_pinv @ e, fastpath.pinv_solve(J, e)[0])
+            u, r2, c2 = laws.pinv_solve(J, e)
+            assert np.array_equal(u, fastpath.pinv_solve(J, e)[0]) and r2 == r and c2 == c
+            # The vector form is the matrix form applied to e, to the last bits.
+            assert np.allclose(u, p.J_pinv @ e, rtol=1e-12, atol=1e-12)
     z = fastpath.pinv_matrix(np.zeros((8, 6)))
     assert z[1] == 0 and math.isinf(z[2]) and not z[0].any()
 
@@ -279,6 +282,6 @@ def test_bench_pinv_section_and_bad_section(tmp_path) -> None:
     assert head["states"] == [140.0, 175.0, 179.0, 179.9]
     by = {row["method"].split(" ")[0]: row for row in rows}
     assert by["fastpath.pinv_solve"]["max_rel_diff_vs_reference"] == 0.0
-    assert by["laws.pinv"]["max_rel_error_vs_exact"] < 1e-11
+    assert by["laws.pinv_solve"]["max_rel_error_vs_exact"] < 1e-11
     r = CliRunner().invoke(app, ["bench", "--only", "steps,nope"])
     assert r.exit_code == 2 and "nope" in r.output
