@@ -106,48 +106,41 @@ def _ones(n: int) -> Array:
     return v
 
 
-def pinv_matrix(J: Array, rcond: float = laws.PINV_RCOND) -> tuple[Array, int, float]:
-    """(J^+, rank, cond) with :func:`spjctl.laws.pinv`'s semantics and bits."""
+def _svd_rank(J: Array, rcond: float) -> tuple[Array, Array, Array, int, float] | None:
+    """(U, sigma, V^T, rank, cond) with :func:`spjctl.laws.pinv`'s rule (drop sigma <= rcond x
+    sigma_max, cond from the smallest kept); None for J = 0."""
     U, sv, Vt = svd_reduced(J)
     svl = sv.tolist()
     s0 = svl[0]
     if not math.isfinite(s0):
         raise LinAlgError("SVD did not converge")
     if s0 == 0.0:
-        return np.zeros((J.shape[1], J.shape[0])), 0, math.inf
+        return None
     tol = rcond * s0
-    if svl[-1] > tol:  # full rank (the usual case): no count needed
-        r = len(svl)
-    else:
-        r = 0
-        for v in svl:  # sorted descending
-            if v > tol:
-                r += 1
-            else:
-                break
-    if r == len(svl):
-        P = (Vt.T / sv).dot(U.T)
-    else:  # rank-deficient: the same slices as laws.pinv
-        P = (Vt[:r].T / sv[:r]).dot(U[:, :r].T)
-    return P, r, s0 / svl[r - 1]
+    r = len(svl) if svl[-1] > tol else sum(1 for v in svl if v > tol)  # sorted descending
+    return U, sv, Vt, r, s0 / svl[r - 1]
+
+
+def pinv_matrix(J: Array, rcond: float = laws.PINV_RCOND) -> tuple[Array, int, float]:
+    """(J^+, rank, cond) with :func:`spjctl.laws.pinv`'s semantics and bits."""
+    d = _svd_rank(J, rcond)
+    if d is None:
+        return np.zeros((J.shape[1], J.shape[0])), 0, math.inf
+    U, sv, Vt, r, cond = d
+    if r == sv.size:  # full rank, the usual case: no slicing
+        return (Vt.T / sv).dot(U.T), r, cond
+    return (Vt[:r].T / sv[:r]).dot(U[:, :r].T), r, cond  # the same slices as laws.pinv
 
 
 def pinv_solve(J: Array, e: Array, rcond: float = laws.PINV_RCOND) -> tuple[Array, int, float]:
     """(J^+ e, rank, cond), bit-identical to :func:`spjctl.laws.pinv_solve`."""
-    U, sv, Vt = svd_reduced(J)
-    svl = sv.tolist()
-    s0 = svl[0]
-    if not math.isfinite(s0):
-        raise LinAlgError("SVD did not converge")
-    if s0 == 0.0:
+    d = _svd_rank(J, rcond)
+    if d is None:
         return np.zeros(J.shape[1]), 0, math.inf
-    tol = rcond * s0
-    r = len(svl) if svl[-1] > tol else sum(1 for v in svl if v > tol)  # sorted descending
-    if r == len(svl):  # full rank, the usual case: no slicing
-        u = (e.dot(U) / sv).dot(Vt)
-    else:
-        u = (e.dot(U[:, :r]) / sv[:r]).dot(Vt[:r])
-    return u, r, s0 / svl[r - 1]
+    U, sv, Vt, r, cond = d
+    if r == sv.size:
+        return (e.dot(U) / sv).dot(Vt), r, cond
+    return (e.dot(U[:, :r]) / sv[:r]).dot(Vt[:r]), r, cond
 
 
 def interaction_rows(sl: list[float], zl: list[float]) -> list[float]:
