@@ -97,12 +97,20 @@ class AnalyticCamera:
         noise_px: float = 0.0,
         pose_source: str = "pnp",
         seed: int = 0,
+        fov: str = "ignore",
     ) -> None:
         self.points_o = points_o
         self.intr = intrinsics
         self.noise_px = noise_px
         self.pose_source = pose_source
+        self.enforce_fov = fov == "enforce"
         self.rng = np.random.default_rng(seed)
+
+    def in_image(self, s: Array) -> bool:
+        """Every point inside the image, [0, width) x [0, height) in pixels."""
+        uv = self.intr.to_pixels(s)
+        w, h = self.intr.width, self.intr.height
+        return bool(np.all((uv[:, 0] >= 0.0) & (uv[:, 0] < w) & (uv[:, 1] >= 0.0) & (uv[:, 1] < h)))
 
     def observe(self, fMc: Array, fMo: Array) -> CameraReading:
         cMo_true = inv_h(fMc) @ fMo
@@ -112,6 +120,10 @@ class AnalyticCamera:
         if self.noise_px > 0.0:
             uv = self.intr.to_pixels(s) + self.rng.normal(0.0, self.noise_px, size=s.shape)
             s = self.intr.to_normalized(uv)
+        if self.enforce_fov and not self.in_image(s):
+            # A point off the sensor is not seen: the whole target is lost, as a tag
+            # detector loses a tag with a corner outside the frame.
+            return CameraReading(s, Z, None, False, "out_of_fov")
         if self.pose_source == "truth":
             cMo = cMo_true
         else:

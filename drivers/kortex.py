@@ -327,6 +327,7 @@ class KortexDriver:
                 cfg.camera.noise_px,
                 cfg.camera.pose_source,
                 cfg.seed,
+                cfg.camera.fov,
             )
         else:
             raise ConfigError(f"camera.kind: {camera_kind!r} is not available with driver {cfg.driver}")

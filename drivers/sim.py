@@ -132,7 +132,7 @@ class SimDriver:
         self.camera: SimCamera
         if cfg.camera.kind == "analytic":
             self.camera = AnalyticCamera(
-                self.target.points_o, intr, cfg.camera.noise_px, cfg.camera.pose_source, cfg.seed
+                self.target.points_o, intr, cfg.camera.noise_px, cfg.camera.pose_source, cfg.seed, cfg.camera.fov
             )
         elif cfg.camera.kind == "rendered":
             from drivers.rendered_camera import RenderedCamera

@@ -149,6 +149,10 @@ class CameraConfig(_Model):
     u0: float | None = None
     v0: float | None = None
     noise_px: float = Field(0.0, ge=0)
+    #: Analytic camera: "enforce" loses the target when a point leaves the image
+    #: ([0, width) x [0, height) in pixels), as a rendered or real camera does; "ignore"
+    #: projects onto an unbounded image plane (ViSP's simulated features).
+    fov: Literal["ignore", "enforce"] = "ignore"
     #: Pose for switching and MESM: cv2.solvePnP on the image points, or the simulator's truth.
     pose_source: Literal["pnp", "truth"] = "pnp"
     # Rendered / OpenCV camera options.
