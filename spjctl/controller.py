@@ -10,35 +10,17 @@ recorded inputs reproduces every command bit for bit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from spjctl import laws
 from spjctl.config import ConfigError, ControllerConfig, GainConfig
 from spjctl.geometry import inv_h, roll_error, twist_transform
+from spjctl.step import SIGMA_FULL, SIGMA_RFM, ControlOutput
 
 Array = np.ndarray
 
-SIGMA_FULL = 1  # J_sm (ESM) over all joints
-SIGMA_RFM = 2  # roll-first mode, J_sp
-
-
-@dataclass
-class ControlOutput:
-    qdot: Array
-    sigma: int  # 1 full law, 2 roll-first mode; 0 for laws without switching
-    lam: float
-    delta: float  # roll error (rad), nan when no pose estimate
-    err_norm: float  # |e|_2
-    err_inf: float  # |e|_inf
-    cond: float
-    rank: int
-    tie_break: bool = False
-
-    @property
-    def mode(self) -> str:
-        return {SIGMA_RFM: "rfm", SIGMA_FULL: "full"}.get(self.sigma, "law")
+__all__ = ["SIGMA_FULL", "SIGMA_RFM", "ControlOutput", "Controller", "make_gain", "part_jacobian_entries"]
 
 
 def make_gain(cfg: GainConfig) -> laws.Gain:

@@ -51,17 +51,15 @@ from __future__ import annotations
 
 import math
 import struct
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 from numpy.linalg import LinAlgError
 
 from spjctl import laws
-from spjctl.controller import SIGMA_FULL, SIGMA_RFM, ControlOutput
+from spjctl.config import ControllerConfig
 from spjctl.geometry import inv_h, roll_error, twist_transform
-
-if TYPE_CHECKING:
-    from spjctl.controller import Controller
+from spjctl.step import SIGMA_FULL, SIGMA_RFM, ControlOutput
 
 Array = np.ndarray
 
@@ -202,6 +200,31 @@ def mean_rows(sl: list[float], zl: list[float], ls: list[float]) -> list[float]:
 FAST_LAWS = frozenset({"spjasm", "spjesm", "esm", "mjp", "mesm", "jpc_current", "jpc_desired"})
 
 
+class StepOwner(Protocol):
+    """What the fast path needs from its owner (a :class:`spjctl.controller.Controller`).
+
+    Received, not imported: the controller hands itself over and the fast path
+    reads these constants and uses its switching state and rules.
+    """
+
+    cfg: ControllerConfig
+    n_joints: int
+    s_star: Array
+    L_star: Array
+    cVe: Array
+    J_p: Array
+    cdMo: Array
+    tie_joint: int
+    switching: bool
+    sigma: int
+
+    def _update_sigma(self, delta: float) -> int: ...
+
+    def _tie_dir(self, delta: float, eJe: Array) -> float: ...
+
+    def reference_step(self, s: Array, Z: Array, cMo: Array | None, eJe: Array) -> ControlOutput: ...
+
+
 class FastStep:
     """Precomputed constants of one :class:`~spjctl.controller.Controller` and its fast ``step``.
 
@@ -210,7 +233,7 @@ class FastStep:
     on the same controller.
     """
 
-    def __init__(self, ctrl: Controller) -> None:
+    def __init__(self, ctrl: StepOwner) -> None:
         self.ctrl = ctrl
         cfg = ctrl.cfg
         self.law = cfg.law

@@ -11,8 +11,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from spjctl.controller import ControlOutput
 from spjctl.driver import Observation
+from spjctl.step import ControlOutput
 
 
 @dataclass
