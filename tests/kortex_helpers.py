@@ -42,7 +42,7 @@ class FakeRun:
 
 def run_fake(cfg: RunConfig, driver: Any = None) -> FakeRun:
     """One recorded run on the fake; exceptions are kept, the log is read back."""
-    from drivers.kortex import make_kortex_fake
+    from drivers.kortex.fake import make_kortex_fake
 
     drv = driver if driver is not None else make_kortex_fake(cfg)
     path = Path(cfg.record.path or "run.mcap")

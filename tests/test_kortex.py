@@ -12,16 +12,9 @@ from cli_helpers import one_line, spjctl
 from kortex_helpers import DEG, assert_stopped_once, fake_cfg, journal, run_fake, wire_deg
 
 from drivers import jaco2
-from drivers.kortex import (
-    KortexApi,
-    KortexArm,
-    load_kortex_api,
-    make_kortex_fake,
-    map_server_error,
-    to_wire_deg,
-    unwrap_start,
-)
-from drivers.kortex_fake import KServerException
+from drivers.kortex.adapter import KortexArm, map_server_error, to_wire_deg, unwrap_start
+from drivers.kortex.fake import KServerException, make_kortex_fake
+from drivers.kortex.transport import KortexApi, load_kortex_api
 from spjctl.config import ConfigError, load_config
 from spjctl.recording import T_CMD
 
@@ -158,7 +151,7 @@ def test_dropped_connection_is_reported_not_hidden(tmp_path: Path) -> None:
 # -- bad input -------------------------------------------------------------------------------
 def test_unreachable_ip_fails_within_the_connection_timeout(tmp_path: Path) -> None:
     cfg = fake_cfg(tmp_path, "robot.ip=10.0.0.99", "robot.connection_timeout_ms=1500")
-    from drivers import kortex
+    from drivers.kortex import fake as kortex
 
     clocks = []
     real_sim = kortex.SimClock
@@ -184,13 +177,14 @@ def test_unreachable_ip_fails_within_the_connection_timeout(tmp_path: Path) -> N
 def test_real_probe_fails_on_a_closed_port_with_a_clear_message() -> None:
     from dataclasses import replace
 
-    from drivers import kortex, kortex_fake
+    from drivers.kortex import fake as kortex_fake
+    from drivers.kortex import transport
     from spjctl.rate import SimClock
 
     with socket.socket() as s:  # a local port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    api: KortexApi = replace(kortex_fake.make_api(kortex_fake.FakeNetwork(SimClock())), probe=kortex._tcp_probe)
+    api: KortexApi = replace(kortex_fake.make_api(kortex_fake.FakeNetwork(SimClock())), probe=transport.tcp_probe)
     cfg = load_config(None, ["robot.ip=127.0.0.1", f"robot.port={port}", "robot.connection_timeout_ms=300"])
     with pytest.raises(ConfigError) as e:
         KortexArm(api, cfg, 7)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers import kortex_fake as kf
+from drivers.kortex import fake as kf
 from spjctl.rate import SimClock
 
 IP = "192.168.1.10"

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from kortex_helpers import assert_stopped_once, fake_cfg, journal, run_fake
 
-from drivers.kortex import make_kortex_fake
+from drivers.kortex.fake import make_kortex_fake
 from spjctl.config import load_config
 from spjctl.controller import Controller
 from spjctl.driver import DriverInfo, Observation

@@ -1,7 +1,7 @@
 """A Kortex-compatible fake arm: the real API's names, message shapes, units and failures.
 
 It stands in for ``kortex_api`` + a Kinova arm so that the adapter of
-:mod:`drivers.kortex` runs unchanged against it (the same connection code, the
+:mod:`drivers.kortex.adapter` runs unchanged against it (the same connection code, the
 same calls) and every failure path can be exercised without hardware.
 
 What it reproduces (SPEC section 3):
@@ -49,7 +49,9 @@ from typing import Any
 
 import numpy as np
 
-from spjctl.rate import Clock
+from drivers.kortex.transport import KortexApi
+from spjctl.config import RunConfig
+from spjctl.rate import Clock, MonotonicClock, SimClock
 
 Array = np.ndarray
 
@@ -477,9 +479,8 @@ class FakeNetwork:
         return self.hosts[(ip, port)]
 
 
-def make_api(network: FakeNetwork):  # -> drivers.kortex.KortexApi
+def make_api(network: FakeNetwork) -> KortexApi:
     """The fake's ``kortex_api`` surface, bound to ``network``."""
-    from drivers.kortex import KortexApi
 
     class TCPTransport:
         def __init__(self) -> None:
@@ -575,3 +576,39 @@ def make_api(network: FakeNetwork):  # -> drivers.kortex.KortexApi
         KServerException=KServerException,
         probe=network.probe,
     )
+
+
+# -- entry point ``kortex-fake`` ------------------------------------------------------
+def make_fake_arm(cfg: RunConfig, clock: Clock) -> FakeKortexArm:
+    from drivers import jaco2
+
+    f = cfg.robot.fake
+    q0 = np.asarray(cfg.robot.q0, dtype=np.float64) if cfg.robot.q0 is not None else jaco2.Q0
+    return FakeKortexArm(
+        clock,
+        np.degrees(q0),
+        np.degrees(jaco2.SPEED_LIMIT),
+        actuators=f.actuators,
+        username="admin",
+        password="admin",
+        fault_at_s=f.fault_at_s,
+        estop_at_s=f.estop_at_s,
+        drop_at_s=f.drop_at_s,
+        delay_at_s=f.delay_at_s,
+        delay_s=f.delay_s,
+        journal=f.journal,
+    )
+
+
+def make_kortex_fake(cfg: RunConfig):  # -> adapter.KortexDriver
+    """Entry point ``kortex-fake``: the Kortex adapter over this fake's ``KortexApi``.
+
+    Simulated clock (advanced by the loop's rate keeper) unless ``loop.realtime``.
+    """
+    from drivers.kortex.adapter import KortexDriver, camera_kind
+
+    clock: Clock = MonotonicClock() if cfg.loop.realtime else SimClock()
+    arm = make_fake_arm(cfg, clock)
+    net = FakeNetwork(clock)
+    net.add(cfg.robot.fake.ip, arm)
+    return KortexDriver(cfg, make_api(net), clock, camera_kind(cfg, "analytic"), fake=arm)

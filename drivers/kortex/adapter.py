@@ -6,7 +6,7 @@ seam, :class:`KortexApi`: the handful of ``kortex_api`` names it uses
 ``SessionManager``, ``BaseClient``, ``BaseCyclicClient``, ``Base_pb2``,
 ``Session_pb2``, ``KServerException``) plus a reachability probe. The real
 package fills it (:func:`load_kortex_api`, imported lazily: it is not on PyPI)
-and so does the fake (:func:`drivers.kortex_fake.make_api`); everything below
+and so does the fake (:func:`drivers.kortex.fake.make_api`); everything below
 runs the same on both.
 
 * Session: ``CreateSessionInfo`` with ``robot.session_timeout_ms`` and
@@ -47,27 +47,20 @@ enforced, 5 deg position margins by default).
 from __future__ import annotations
 
 import math
-import socket
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from drivers.kortex.transport import KortexApi, load_kortex_api
 from spjctl.config import ConfigError, RunConfig
 from spjctl.driver import DriverInfo, Observation
 from spjctl.geometry import inv_h
-from spjctl.rate import Clock, MonotonicClock, SimClock
+from spjctl.rate import Clock, MonotonicClock
 from spjctl.safety import SafetyStop
 from spjctl.target import Target
 
 Array = np.ndarray
-
-INSTALL_HINT = (
-    "driver kortex needs Kinova's kortex_api package, which is not on PyPI: download the kortex_api "
-    "wheel from Kinova's Kortex releases (github.com/Kinovarobotics/kortex) and run "
-    "`pip install kortex_api-<version>-py3-none-any.whl protobuf==3.20.3` (Python >= 3.10 needs protobuf 3.20)"
-)
 
 #: Kortex SubErrorCodes -> (named stop reason, Kortex name).
 SUB_CODES: dict[int, tuple[str, str]] = {
@@ -78,59 +71,6 @@ SUB_CODES: dict[int, tuple[str, str]] = {
     75: ("wrong_servoing_mode", "WRONG_SERVOING_MODE"),
     131: ("timeout", "METHOD_TIMEOUT"),
 }
-
-
-@dataclass(frozen=True)
-class KortexApi:
-    """The part of ``kortex_api`` the adapter uses (the transport seam)."""
-
-    name: str
-    TCPTransport: Any
-    RouterClient: Any
-    RouterClientSendOptions: Any
-    SessionManager: Any
-    BaseClient: Any
-    BaseCyclicClient: Any
-    Base_pb2: Any
-    Session_pb2: Any
-    KServerException: type[BaseException]
-    #: probe(ip, port, timeout_s): return when something answers, raise OSError otherwise.
-    probe: Callable[[str, int, float], None]
-
-
-def _tcp_probe(ip: str, port: int, timeout_s: float) -> None:
-    # kortex_api's TCPTransport.connect has no timeout: check reachability ourselves.
-    with socket.create_connection((ip, port), timeout=timeout_s):
-        pass
-
-
-def load_kortex_api() -> KortexApi:
-    """The real ``kortex_api`` (lazily imported); ConfigError saying what to install."""
-    try:
-        from kortex_api.autogen.client_stubs.BaseClientRpc import BaseClient
-        from kortex_api.autogen.client_stubs.BaseCyclicClientRpc import BaseCyclicClient
-        from kortex_api.autogen.messages import Base_pb2, Session_pb2
-        from kortex_api.Exceptions.KServerException import KServerException
-        from kortex_api.RouterClient import RouterClient, RouterClientSendOptions
-        from kortex_api.SessionManager import SessionManager
-        from kortex_api.TCPTransport import TCPTransport
-    except ImportError as exc:
-        raise ConfigError(f"{INSTALL_HINT} [{exc}]") from None
-    except TypeError as exc:  # generated _pb2 modules under protobuf >= 4
-        raise ConfigError(f"{INSTALL_HINT} [protobuf too new: {str(exc).splitlines()[0]}]") from None
-    return KortexApi(
-        name="kortex_api",
-        TCPTransport=TCPTransport,
-        RouterClient=RouterClient,
-        RouterClientSendOptions=RouterClientSendOptions,
-        SessionManager=SessionManager,
-        BaseClient=BaseClient,
-        BaseCyclicClient=BaseCyclicClient,
-        Base_pb2=Base_pb2,
-        Session_pb2=Session_pb2,
-        KServerException=KServerException,
-        probe=_tcp_probe,
-    )
 
 
 class KortexFailure(SafetyStop):
@@ -389,7 +329,7 @@ class KortexDriver:
             close()
 
 
-def _camera_kind(cfg: RunConfig, default: str) -> str:
+def camera_kind(cfg: RunConfig, default: str) -> str:
     """camera.kind when set explicitly, else the driver's default (recorded in the config)."""
     if "kind" in cfg.camera.model_fields_set:
         return cfg.camera.kind
@@ -400,39 +340,4 @@ def _camera_kind(cfg: RunConfig, default: str) -> str:
 def make_kortex(cfg: RunConfig) -> KortexDriver:
     """Entry point ``kortex``: a real arm through ``kortex_api`` (real time always)."""
     api = load_kortex_api()
-    return KortexDriver(cfg, api, MonotonicClock(), _camera_kind(cfg, "opencv"))
-
-
-def make_fake_arm(cfg: RunConfig, clock: Clock):  # -> kortex_fake.FakeKortexArm
-    from drivers import jaco2, kortex_fake
-
-    f = cfg.robot.fake
-    q0 = np.asarray(cfg.robot.q0, dtype=np.float64) if cfg.robot.q0 is not None else jaco2.Q0
-    return kortex_fake.FakeKortexArm(
-        clock,
-        np.degrees(q0),
-        np.degrees(jaco2.SPEED_LIMIT),
-        actuators=f.actuators,
-        username="admin",
-        password="admin",
-        fault_at_s=f.fault_at_s,
-        estop_at_s=f.estop_at_s,
-        drop_at_s=f.drop_at_s,
-        delay_at_s=f.delay_at_s,
-        delay_s=f.delay_s,
-        journal=f.journal,
-    )
-
-
-def make_kortex_fake(cfg: RunConfig) -> KortexDriver:
-    """Entry point ``kortex-fake``: the same adapter against :mod:`drivers.kortex_fake`.
-
-    Simulated clock (advanced by the loop's rate keeper) unless ``loop.realtime``.
-    """
-    from drivers import kortex_fake
-
-    clock: Clock = MonotonicClock() if cfg.loop.realtime else SimClock()
-    arm = make_fake_arm(cfg, clock)
-    net = kortex_fake.FakeNetwork(clock)
-    net.add(cfg.robot.fake.ip, arm)
-    return KortexDriver(cfg, kortex_fake.make_api(net), clock, _camera_kind(cfg, "analytic"), fake=arm)
+    return KortexDriver(cfg, api, MonotonicClock(), camera_kind(cfg, "opencv"))
