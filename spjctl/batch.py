@@ -369,7 +369,7 @@ def iterations_to(err_norms: list[float], threshold: float) -> int | None:
 def log_extras(log: Path, thresholds: Iterable[float]) -> dict[str, Any]:
     """Numbers the end metrics do not hold: the condition number in each mode, the signed
     peak joint velocity, the commanded energy and iteration counts to other thresholds."""
-    from spjctl.recording import T_CMD, T_CTRL, read_log
+    from spjctl.record import T_CMD, T_CTRL, read_log
 
     data = read_log(log, {T_CTRL, T_CMD})
     ctrl = [c for c in data.topic(T_CTRL) if not c.get("held")]

@@ -119,7 +119,7 @@ def _git_commit() -> str | None:
 
 
 def machine_info() -> dict[str, Any]:
-    from spjctl.recording import versions
+    from spjctl.record import versions
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     info: dict[str, Any] = {
@@ -378,7 +378,7 @@ def bench_episode(repeat: int) -> dict[str, Any]:
 
 def bench_recording(repeat: int) -> dict[str, Any]:
     """Recording overhead per iteration: McapRecorder vs NullSink on the same 180 deg loop."""
-    from spjctl.recording import McapRecorder
+    from spjctl.record import McapRecorder
     from spjctl.sink import NullSink
 
     cfg = _episode_cfg()

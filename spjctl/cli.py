@@ -146,7 +146,7 @@ LogArg = Annotated[Path, typer.Argument(help="MCAP log")]
 
 
 def _read(path: Path, topics: set[str] | None = None):  # -> LogData
-    from spjctl.recording import LogError, read_log
+    from spjctl.record import LogError, read_log
 
     try:
         return read_log(path, topics)
@@ -198,8 +198,8 @@ def info(log: LogArg) -> None:
 @app.command()
 def recover(src: LogArg, dst: Annotated[Path, typer.Argument(help="finalized MCAP to write")]) -> None:
     """Rewrite every complete record of a damaged or unfinished log into a finalized one."""
-    from spjctl.recording import LogError
-    from spjctl.recording import recover as do_recover
+    from spjctl.record import LogError
+    from spjctl.record import recover as do_recover
 
     try:
         data = do_recover(src, dst)
@@ -219,7 +219,7 @@ def replay(
 ) -> None:
     """Recompute every recorded command from the log's own config and compare."""
     from spjctl.config import ConfigError as CfgErr
-    from spjctl.recording import LogError
+    from spjctl.record import LogError
     from spjctl.replay import replay as do_replay
     from spjctl.replay import resim
 

@@ -8,7 +8,7 @@ position in the camera frame and (h) camera orientation relative to the
 desired camera frame. :func:`plot_compare` overlays several runs (Fig. 6d-e,
 10g-h): |e|_2, condition number, energy and max |q_dot|.
 
-Everything is read from the log (spjctl.recording.read_log): /spjctl/observation
+Everything is read from the log (spjctl.record.read_log): /spjctl/observation
 (s, cMo_true), /spjctl/controller (sigma, cond, err_norm) and /spjctl/command
 (q_dot commanded and applied); s* comes from the log's own config.
 """
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from spjctl.recording import T_CMD, T_CTRL, T_EVENT, T_OBS, LogError, read_log
+from spjctl.record import T_CMD, T_CTRL, T_EVENT, T_OBS, LogError, read_log
 
 Array = np.ndarray
 

@@ -17,7 +17,7 @@ import orjson
 
 from spjctl.config import RunConfig, validate
 from spjctl.controller import Controller
-from spjctl.recording import T_CMD, T_EVENT, T_OBS, LogData, LogError, read_log
+from spjctl.record import T_CMD, T_EVENT, T_OBS, LogData, LogError, read_log
 from spjctl.target import Target
 
 

@@ -55,7 +55,7 @@ def run_episode(
     on_iteration: Callable[[int, float], None] | None = None,
 ) -> tuple[RunResult, Path | None]:
     """Run one episode; record it to ``log_path`` (default: ``record.dir``) when enabled."""
-    from spjctl.recording import McapRecorder
+    from spjctl.record import McapRecorder
 
     driver = make_driver(cfg)
     path = None

@@ -1,6 +1,6 @@
 """What the loop writes to: a sink of iteration records and events.
 
-The loop knows nothing of MCAP; :mod:`spjctl.recording` implements this
+The loop knows nothing of MCAP; :mod:`spjctl.record` implements this
 protocol. ``NullSink`` records nothing.
 """
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from spjctl.config import RunConfig, load_config
 from spjctl.loop import RunResult, run_loop
-from spjctl.recording import T_EVENT, LogData, McapRecorder, read_log
+from spjctl.record import T_EVENT, LogData, McapRecorder, read_log
 
 
 def fake_cfg(tmp_path: Path, *sets: str) -> RunConfig:

@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 from spjctl.batch import iterations_to, load_experiment, run_batch
 from spjctl.cli import app
 from spjctl.config import ConfigError
-from spjctl.recording import T_CMD, T_CTRL, read_log
+from spjctl.record import T_CMD, T_CTRL, read_log
 
 runner = CliRunner()
 

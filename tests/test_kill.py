@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from spjctl.recording import T_CMD, T_EVENT, T_OBS, read_log, recover
+from spjctl.record import T_CMD, T_EVENT, T_OBS, read_log, recover
 
 
 def start_realtime_run(log: Path, *more: str) -> tuple[subprocess.Popen[str], float]:

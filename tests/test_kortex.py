@@ -16,7 +16,7 @@ from drivers.kortex.adapter import KortexArm, map_server_error, to_wire_deg, unw
 from drivers.kortex.fake import KServerException, make_kortex_fake
 from drivers.kortex.transport import KortexApi, load_kortex_api
 from spjctl.config import ConfigError, load_config
-from spjctl.recording import T_CMD
+from spjctl.record import T_CMD
 
 ROOT = Path(__file__).parent.parent
 

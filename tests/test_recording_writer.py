@@ -15,11 +15,11 @@ from mcap.reader import make_reader
 from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 
-from spjctl import recording
 from spjctl.config import load_config
 from spjctl.controller import ControlOutput
 from spjctl.driver import DriverInfo, Observation
-from spjctl.recording import SCHEMAS, T_CMD, T_CTRL, T_EVENT, T_OBS, T_TF, McapRecorder, read_log
+from spjctl.record import SCHEMAS, T_CMD, T_CTRL, T_EVENT, T_OBS, T_TF, McapRecorder, read_log
+from spjctl.record import writer as recording_writer
 from spjctl.runner import run_episode
 from spjctl.sink import IterationRecord
 
@@ -206,4 +206,4 @@ def test_config_default_and_bad_value(tmp_path: Path) -> None:
     with McapRecorder(p, load_config(None, []), _info()):
         pass
     assert orjson.loads(read_log(p).metadata["spjctl"]["config"])["record"]["writer"] == "process"
-    assert recording._PROC is not None and recording._PROC.owner == os.getpid()
+    assert recording_writer._PROC is not None and recording_writer._PROC.owner == os.getpid()

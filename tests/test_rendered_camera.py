@@ -24,7 +24,7 @@ from spjctl.config import ConfigError, load_config
 from spjctl.driver import make_driver
 from spjctl.geometry import homogeneous, inv_h, roll_error, rot_x, rot_y, rot_z, rotation_angle
 from spjctl.loop import run_loop
-from spjctl.recording import T_IMAGE, McapRecorder, read_log
+from spjctl.record import T_IMAGE, McapRecorder, read_log
 from spjctl.sink import IterationRecord, NullSink
 from spjctl.target import project, square_points
 

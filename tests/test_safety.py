@@ -26,7 +26,7 @@ from spjctl.controller import Controller
 from spjctl.driver import DriverInfo, Observation
 from spjctl.geometry import homogeneous, rot_z
 from spjctl.loop import run_loop
-from spjctl.recording import T_CMD, T_EVENT, read_log
+from spjctl.record import T_CMD, T_EVENT, read_log
 from spjctl.safety import SafetyStop, Supervisor
 
 ROOT = Path(__file__).parent.parent
@@ -159,7 +159,7 @@ def test_ctrl_c_inside_any_driver_stops_once(tmp_path: Path) -> None:
 
     drv.read = read  # type: ignore[method-assign]
     drv.stop = lambda: (stops.append(1), real_stop())  # type: ignore[method-assign]
-    from spjctl.recording import McapRecorder
+    from spjctl.record import McapRecorder
 
     with pytest.raises(KeyboardInterrupt):
         with McapRecorder(cfg.record.path, cfg, drv.info) as rec:

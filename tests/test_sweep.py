@@ -166,7 +166,7 @@ def test_sweep_yaml_file_and_custom_law(tmp_path: Path) -> None:
 def test_record_writes_one_log_per_episode(tmp_path: Path) -> None:
     import dataclasses
 
-    from spjctl.recording import read_log
+    from spjctl.record import read_log
 
     sw = dataclasses.replace(
         load_sweep(None, "scenario.roll_deg=90,180", "scenario.tilt_deg=0", "spjasm", None, []), record=True

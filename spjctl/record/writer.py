@@ -1,0 +1,364 @@
+"""The file side of a recording: encoding iteration rows into MCAP messages, inline or in a
+forked writer process (one per process, reused by every recorder of that process)."""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import gc
+import math
+import os
+import pickle
+import signal
+import threading
+import traceback
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spjctl import __version__
+from spjctl.geometry import quaternion_from_matrix
+from spjctl.mcap_writer import LeanMcapWriter
+from spjctl.record.schemas import SCHEMAS, T_CMD, T_CTRL, T_IMAGE, T_OBS, T_TF, _dumps, _ns
+
+
+def _tf(ns: int, parent: str, child: str, m: np.ndarray) -> dict[str, Any]:
+    """One foxglove FrameTransform from a homogeneous transform, ``m`` flat (16,) row-major."""
+    qx, qy, qz, qw = quaternion_from_matrix(m.reshape(4, 4)[:3, :3])
+    return {
+        "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": {"x": float(m[3]), "y": float(m[7]), "z": float(m[11])},
+        "rotation": {"x": qx, "y": qy, "z": qz, "w": qw},
+    }
+
+
+def _flat(a: np.ndarray | None) -> Any:
+    # ravel() is a view of a contiguous array and a copy otherwise: orjson needs C order.
+    return None if a is None else a.ravel()
+
+
+def _image_payload(t: float, gray: np.ndarray, corners_px: np.ndarray | None) -> tuple[int, bytes] | None:
+    """The /camera/image message of one frame (JPEG, corners drawn); None if encoding failed."""
+    import cv2
+
+    img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR) if gray.ndim == 2 else gray.copy()
+    if corners_px is not None:
+        for i, (u, v) in enumerate(corners_px):
+            cv2.circle(img, (int(round(u)), int(round(v))), 4, (0, 0, 255), -1)
+            cv2.putText(img, str(i), (int(u) + 5, int(v) - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 255))
+    ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    if not ok:
+        return None
+    ns = _ns(t)
+    msg = {
+        "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
+        "frame_id": "camera",
+        "data": base64.b64encode(jpg.tobytes()).decode(),
+        "format": "jpeg",
+    }
+    return ns, _dumps(msg)
+
+
+#: The arrays of one iteration row, in this order (flat float64, or None):
+#: q, s, Z, cMo, eJe, cMo_true, qdot_cmd (None when held), qdot_applied, fMc_true, fMo_true
+#: (fMo_true only when its transform must be written).
+N_ARRAYS = 10
+
+
+class _LogWriter:
+    """The file side of a recording: the MCAP file, its channels and sequence numbers, and the
+    one encoding of an iteration row into messages. It runs in the loop's process (inline
+    writer) or in the writer process; both produce the same bytes from the same rows."""
+
+    def __init__(self, path: Path, law: str, meta: dict[str, dict[str, str]]) -> None:
+        self._f = open(path, "wb")
+        # The lean writer (spjctl.mcap_writer): mcap's Writer.add_message alone cost
+        # ~21 us per iteration, over the recorder's 10 % budget; the file is the same format.
+        self._w = LeanMcapWriter(self._f, chunk_size=256 * 1024, library=f"spjctl {__version__}")
+        self.law = law
+        self._ch: dict[str, int] = {}
+        for topic, (name, schema) in SCHEMAS.items():
+            sid = self._w.register_schema(name=name, encoding="jsonschema", data=_dumps(schema))
+            self._ch[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self._seq: dict[str, int] = dict.fromkeys(SCHEMAS, 0)
+        for name, data in meta.items():
+            self._w.add_metadata(name, data)
+        self._w.flush()
+        self._done = False
+
+    def add(self, topic: str, ns: int, payload: bytes) -> None:
+        seq = self._seq[topic]
+        self._seq[topic] = seq + 1
+        self._w.add_message(self._ch[topic], log_time=ns, data=payload, publish_time=ns, sequence=seq)
+
+    def row(self, head: tuple[Any, ...], a: list[Any]) -> None:
+        """Messages of one iteration: ``head`` = (k, t, valid, reason, out, image), ``a`` the
+        :data:`N_ARRAYS` flat arrays; ``out`` = (sigma, mode, lam, delta, err_norm, err_inf,
+        cond, rank, tie_break) of the control law (10)/(19), or None when the step held."""
+        k, t, valid, reason, out, image = head
+        ns = _ns(t)
+        self.add(
+            T_OBS,
+            ns,
+            _dumps(
+                {
+                    "k": k,
+                    "t": t,
+                    "q": a[0],
+                    "s": a[1],
+                    "Z": a[2],
+                    "cMo": a[3],
+                    "valid": valid,
+                    "reason": reason,
+                    "eJe": a[4],
+                    "cMo_true": a[5],
+                }
+            ),
+        )
+        if out is None:
+            ctrl: dict[str, Any] = {"k": k, "t": t, "law": self.law, "held": True}
+            cmd = np.zeros_like(a[7])
+        else:
+            sigma, mode, lam, delta, err_norm, err_inf, cond, rank, tie_break = out
+            ctrl = {
+                "k": k,
+                "t": t,
+                "law": self.law,
+                "sigma": sigma,
+                "mode": mode,
+                "lam": lam,
+                "delta_deg": math.degrees(delta),
+                "err_norm": err_norm,
+                "err_inf": err_inf,
+                "cond": cond,
+                "rank": rank,
+                "tie_break": tie_break,
+                "held": False,
+            }
+            cmd = a[6]
+        self.add(T_CTRL, ns, _dumps(ctrl))
+        self.add(T_CMD, ns, _dumps({"k": k, "t": t, "qdot_cmd": cmd, "qdot_applied": a[7]}))
+        if a[8] is not None:
+            tfs = [_tf(ns, "world", "camera", a[8])]
+            if a[9] is not None:
+                tfs.append(_tf(ns, "world", "target", a[9]))
+            self.add(T_TF, ns, _dumps({"transforms": tfs}))
+        if image is not None:
+            self.add(T_IMAGE, *image)
+
+    def apply(self, op: tuple[Any, ...]) -> None:
+        """A tail operation of a batch: ("m", topic, ns, payload) | ("f",) flush | ("c",) finish."""
+        if op[0] == "m":
+            self.add(op[1], op[2], op[3])
+        elif op[0] == "f":
+            self._w.flush()
+        elif op[0] == "c":
+            self.finish()
+
+    def finish(self) -> None:
+        if self._done:
+            return
+        self._done = True
+        try:
+            self._w.finish()
+        finally:
+            self._f.close()
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _pack(rows: list[tuple[tuple[Any, ...], tuple[Any, ...]]]) -> tuple[list[Any], list[Any], bytes]:
+    """Rows -> (heads, sizes, blob) for the writer process: the float64 arrays' bytes joined in
+    one buffer, ``sizes`` the length of each (-1 for None; an array of another dtype travels
+    as itself, so its JSON is unchanged)."""
+    heads: list[Any] = []
+    sizes: list[Any] = []
+    parts: list[bytes] = []
+    for head, arrays in rows:
+        heads.append(head)
+        for a in arrays:
+            if a is None:
+                sizes.append(-1)
+            elif a.dtype is _F64 or a.dtype == _F64:
+                sizes.append(a.size)
+                parts.append(a.tobytes())  # C order, like ravel()
+            else:
+                sizes.append(a.ravel())
+    return heads, sizes, b"".join(parts)
+
+
+def _unpack(heads: list[Any], sizes: list[Any], blob: bytes) -> Any:
+    """Inverse of :func:`_pack`: (head, arrays) per row, arrays as views of the blob."""
+    flat = np.frombuffer(blob, dtype=np.float64)
+    pos = j = 0
+    for head in heads:
+        arrays: list[Any] = []
+        for n in sizes[j : j + N_ARRAYS]:
+            if n.__class__ is not int:
+                arrays.append(n)
+            elif n < 0:
+                arrays.append(None)
+            else:
+                arrays.append(flat[pos : pos + n])
+                pos += n
+        j += N_ARRAYS
+        yield head, arrays
+
+
+# ---------------------------------------------------------------------------
+# The writer process: one per process, forked at the first recorder and reused by the
+# next ones (fork costs ~3-5 ms in a process that holds PyBullet; an episode is ~40 ms).
+
+
+class _WriterProcess:
+    """A forked child that encodes, compresses and writes the batches of every recorder of
+    this process, in the order sent (one pipe). It ignores SIGINT/SIGTERM (Ctrl-C reaches
+    the whole process group: the loop's process handles it and closes its recorder) and
+    finalizes every open log when the pipe reaches EOF (the loop's process died)."""
+
+    def __init__(self) -> None:
+        from multiprocessing.connection import Connection
+
+        r_ops, w_ops = os.pipe()
+        r_ack, w_ack = os.pipe()
+        try:  # a whole batch (~1 KB per iteration) fits: the loop never waits on the child
+            import fcntl
+
+            fcntl.fcntl(w_ops, fcntl.F_SETPIPE_SZ, 1 << 20)
+        except (ImportError, AttributeError, OSError):
+            pass
+        pid = os.fork()
+        if pid == 0:  # the child: never returns into the caller's stack
+            code = 0
+            try:
+                os.close(w_ops)
+                os.close(r_ack)
+                _serve(Connection(r_ops, writable=False), Connection(w_ack, readable=False))
+            except BaseException:
+                traceback.print_exc()
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(r_ops)
+        os.close(w_ack)
+        self.pid = pid
+        self.owner = os.getpid()
+        self.tx = Connection(w_ops, readable=False)
+        self.rx = Connection(r_ack, writable=False)
+        self.lock = threading.Lock()
+        self.next_id = 0
+
+    def alive(self) -> bool:
+        if self.owner != os.getpid():
+            return False
+        try:
+            return os.waitpid(self.pid, os.WNOHANG) == (0, 0)
+        except ChildProcessError:
+            return False
+
+    def send(self, msg: tuple[Any, ...]) -> None:
+        self.tx.send_bytes(pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL))
+
+    def wait_ack(self, timeout: float) -> Any:
+        if not self.rx.poll(timeout):
+            raise TimeoutError(f"the log writer process did not answer within {timeout:.0f} s")
+        return pickle.loads(self.rx.recv_bytes())
+
+    def kill(self) -> None:
+        try:
+            os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+        except (ProcessLookupError, ChildProcessError):
+            pass
+        self.drop()
+
+    def drop(self) -> None:
+        """Close this process's ends (a forked child of the owner must not keep them open:
+        the writer would never see EOF)."""
+        for c in (self.tx, self.rx):
+            try:
+                c.close()
+            except OSError:
+                pass
+
+
+def _serve(rx: Any, tx: Any) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # The parent's objects were copied by fork: never collect (and finalize) any of them here.
+    gc.freeze()
+    writers: dict[int, _LogWriter] = {}
+    errors: dict[int, str] = {}
+    while True:
+        try:
+            msg = pickle.loads(rx.recv_bytes())
+        except EOFError:
+            break
+        rid = msg[1]
+        closing = False
+        try:
+            if msg[0] == "o":
+                writers[rid] = _LogWriter(Path(msg[2]), msg[3], msg[4])
+            else:
+                _, _, heads, sizes, blob, tail = msg
+                closing = any(op[0] == "c" for op in tail)
+                w = writers.get(rid)
+                if w is not None:
+                    for head, arrays in _unpack(heads, sizes, blob):
+                        w.row(head, arrays)
+                    for op in tail:
+                        w.apply(op)
+        except Exception as exc:
+            errors.setdefault(rid, f"{type(exc).__name__}: {exc}")
+            w = writers.pop(rid, None)
+            if w is not None:
+                with contextlib.suppress(Exception):
+                    w.finish()
+        if closing:
+            writers.pop(rid, None)
+            try:
+                tx.send_bytes(pickle.dumps(errors.pop(rid, None)))
+            except OSError:
+                pass
+    for w in writers.values():  # the loop's process is gone: finalize what it sent
+        with contextlib.suppress(Exception):
+            w.finish()
+
+
+_PROC: _WriterProcess | None = None
+_PROC_LOCK = threading.Lock()
+
+
+def _after_fork_in_child() -> None:
+    global _PROC
+    if _PROC is not None:
+        _PROC.drop()
+        _PROC = None
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+def _writer_process() -> _WriterProcess | None:
+    """This process's writer child, started on first use; None where none can be made
+    (daemonic workers such as Dask's or multiprocessing.Pool's, no fork, fork failed)."""
+    global _PROC
+    import multiprocessing
+
+    if not hasattr(os, "fork") or multiprocessing.current_process().daemon:
+        return None
+    with _PROC_LOCK:
+        if _PROC is not None and not _PROC.alive():
+            _PROC.drop()
+            _PROC = None
+        if _PROC is None:
+            try:
+                _PROC = _WriterProcess()
+            except OSError:
+                return None
+        return _PROC
+
