@@ -8,6 +8,7 @@ closed-form pseudo-inverse of a one-column J_sp, ESM's 2 lambda tan(theta/2)).
 from __future__ import annotations
 
 import math
+import zlib
 
 import numpy as np
 import pytest
@@ -99,7 +100,8 @@ def assert_same(a, b, where: str, same_inputs: bool = True) -> None:
 @pytest.mark.parametrize("arm", sorted(ARMS))
 @pytest.mark.parametrize("law", sorted(LAWS))
 def test_fast_step_equals_reference_on_random_states(law: str, arm: str) -> None:
-    rng = np.random.default_rng(abs(hash((law, arm))) % 2**32)
+    # A seed fixed by the names (hash() of a str is salted per process: not reproducible).
+    rng = np.random.default_rng(zlib.crc32(f"{law}/{arm}".encode()))
     fast, ref = controllers(LAWS[law], arm)
     modes = set()
     for i in range(150):

@@ -40,7 +40,7 @@ def test_esm_first_command_is_pure_roll_2_lambda_tan_half(deg: float, expected: 
     roll = 2 * lam * math.tan(math.radians(deg) / 2)
     # The target turned by +theta, so the camera must turn by +theta too.
     np.testing.assert_allclose(v, [0, 0, 0, 0, 0, roll], atol=1e-9 * max(1.0, roll))
-    assert roll == pytest.approx(expected, rel=5e-3)
+    assert v[5] == pytest.approx(expected, rel=5e-3)  # the law's own output against the hand table
 
 
 def test_interaction_matrix_matches_finite_difference_of_projection() -> None:

@@ -5,9 +5,12 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import log_helpers
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from typer.testing import CliRunner
 
 from spjctl.cli import app
@@ -59,14 +62,74 @@ def _check_png(png: Path, size: tuple[int, int]) -> None:
     assert len(colours) > 50
 
 
-def test_plot_run_writes_the_panel(logs: dict[str, Path], tmp_path: Path) -> None:
+def _saved_figures(monkeypatch: pytest.MonkeyPatch) -> list[Figure]:
+    """The figures written by savefig from now on (still written), to read their lines back."""
+    figs: list[Figure] = []
+    original = Figure.savefig
+
+    def savefig(self: Figure, *a: object, **kw: object) -> None:
+        figs.append(self)
+        original(self, *a, **kw)
+
+    monkeypatch.setattr(Figure, "savefig", savefig)
+    return figs
+
+
+def _recorded(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """k, |e|_2, cond and q_dot applied of the control steps, read with mcap's own reader."""
+    ctrl = [c for c in log_helpers.messages(path, "/spjctl/controller") if not c.get("held")]
+    cmd = {c["k"]: c for c in log_helpers.messages(path, "/spjctl/command")}
+    k = np.array([c["k"] for c in ctrl])
+    return (
+        k,
+        np.array([c["err_norm"] for c in ctrl]),
+        np.array([c["cond"] for c in ctrl]),
+        np.array([cmd[i]["qdot_applied"] for i in k]),
+    )
+
+
+def _line(ax: object, label: str) -> Line2D:
+    (line,) = [ln for ln in ax.get_lines() if ln.get_label() == label]  # type: ignore[attr-defined]
+    return line
+
+
+def test_plot_run_writes_the_panel(logs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    figs = _saved_figures(monkeypatch)
     png = plot_run(logs["spjasm"], tmp_path / "panel.png")
     _check_png(png, (1800, 900))
+    (fig,) = figs
+    panel = {ax.get_title()[:3]: ax for ax in fig.axes}  # "(b) ...", "(e) ...", "(f) ..."
+    k, err, cond, applied = _recorded(logs["spjasm"])
+    # (b) the applied joint velocities, one line per joint, as recorded
+    for j in range(applied.shape[1]):
+        line = _line(panel["(b)"], f"q̇{j + 1}")
+        np.testing.assert_array_equal(line.get_xdata(), k)
+        np.testing.assert_array_equal(line.get_ydata(), applied[:, j])
+    # (e) the condition number and (f) |e|_2 of every control step
+    np.testing.assert_array_equal(panel["(e)"].get_lines()[0].get_ydata(), cond)
+    np.testing.assert_array_equal(panel["(f)"].get_lines()[0].get_ydata(), err)
+    np.testing.assert_array_equal(panel["(f)"].get_lines()[0].get_xdata(), k)
+    # the mode switch is marked where sigma went from 2 to 1
+    sig = [c["sigma"] for c in log_helpers.messages(logs["spjasm"], "/spjctl/controller") if not c.get("held")]
+    k_switch = k[sig.index(1)]
+    assert any(list(ln.get_xdata()) == [k_switch, k_switch] for ln in panel["(f)"].get_lines())
 
 
-def test_plot_compare_overlays(logs: dict[str, Path], tmp_path: Path) -> None:
+def test_plot_compare_overlays(logs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    figs = _saved_figures(monkeypatch)
     png = plot_compare([logs["esm"], logs["spjasm"]], tmp_path / "cmp.png", ["ESM", "SPJASM"])
     _check_png(png, (1800, 480))
+    (fig,) = figs
+    err_ax, cond_ax, energy_ax, speed_ax = fig.axes
+    for name, label in (("esm", "ESM"), ("spjasm", "SPJASM")):
+        k, err, cond, applied = _recorded(logs[name])
+        np.testing.assert_array_equal(_line(err_ax, label).get_xdata(), k)
+        np.testing.assert_array_equal(_line(err_ax, label).get_ydata(), err)
+        np.testing.assert_array_equal(_line(cond_ax, label).get_ydata(), cond)
+        # converged: the last (zero) command is left out of the speed curves
+        assert not applied[-1].any()
+        np.testing.assert_allclose(_line(energy_ax, label).get_ydata(), np.sum(applied[:-1] ** 2, axis=1), rtol=1e-15)
+        np.testing.assert_array_equal(_line(speed_ax, label).get_ydata(), np.max(np.abs(applied[:-1]), axis=1))
 
 
 def test_cli_plot(logs: dict[str, Path], tmp_path: Path) -> None:

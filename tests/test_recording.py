@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
+import log_helpers
 import orjson
 import pytest
 from mcap.reader import make_reader
@@ -117,9 +117,11 @@ def test_truncated_file_keeps_complete_chunks(log180: tuple[Path, int], tmp_path
     cut.write_bytes(raw[: len(raw) // 2])
     data = read_log(cut)
     assert not data.complete and data.problems
-    n = len(data.topic(T_OBS))
-    assert 0 < n < len(full.topic(T_OBS))
-    assert data.topic(T_OBS) == full.topic(T_OBS)[:n]  # what is there is intact
+    # Exactly the observations of the chunks that end before the cut (read independently).
+    kept = [m for c in log_helpers.chunks(log180[0]) if c.end <= len(raw) // 2 for t, _, m in c.messages if t == T_OBS]
+    assert 0 < len(kept) < len(full.topic(T_OBS))
+    assert data.topic(T_OBS) == kept
+    assert data.topic(T_OBS) == full.topic(T_OBS)[: len(kept)]  # what is there is intact
     r = runner.invoke(app, ["info", str(cut)])
     assert r.exit_code == 2 and "ends inside a record" in r.output
     fixed = tmp_path / "fixed.mcap"
@@ -146,7 +148,13 @@ def test_flipped_byte_inside_a_chunk(log180: tuple[Path, int], tmp_path: Path) -
     bad.write_bytes(bytes(raw))
     data = read_log(bad)
     assert data.chunks_bad == 1 and any("damaged chunk" in p for p in data.problems)
-    assert 0 < len(data.topic(T_OBS)) < len(full.topic(T_OBS))
+    # Every observation but those of the damaged chunk, the ones after it included.
+    infos = log_helpers.chunks(log180[0])
+    i = next(i for i, c in enumerate(infos) if c.start == target.chunk_start_offset)
+    assert infos[i].count(T_OBS) > 0 and sum(c.count(T_OBS) for c in infos[i + 1 :]) > 0
+    expect = [m for j, c in enumerate(infos) if j != i for t, _, m in c.messages if t == T_OBS]
+    assert data.topic(T_OBS) == expect
+    assert f"log time {infos[i].message_start_time}-{infos[i].message_end_time} ns" in " ".join(data.problems)
     r = runner.invoke(app, ["info", str(bad)])
     assert r.exit_code == 2 and "damaged chunk" in r.output
 
@@ -179,7 +187,28 @@ def test_newer_schema_version(log180: tuple[Path, int], tmp_path: Path) -> None:
 
 
 def test_replay_detects_tampered_command(log180: tuple[Path, int], tmp_path: Path) -> None:
-    p = tmp_path / "copy.mcap"
-    shutil.copy(log180[0], p)
-    r = runner.invoke(app, ["replay", str(p)])
-    assert r.exit_code == 0 and "max |Δq̇| = 0" in r.output
+    # The same log rewritten message by message (mcap's own writer): still exact...
+    same = tmp_path / "same.mcap"
+    log_helpers.rewrite(log180[0], same, lambda topic, m: m)
+    r = runner.invoke(app, ["replay", str(same)])
+    assert r.exit_code == 0 and "max |Δq̇| = 0 " in r.output
+    # ...and with one recorded command off by 1e-9 rad/s on one joint at step 40, caught there.
+    assert 40 < log180[1]
+
+    def tamper(topic: str, m: dict) -> dict:
+        if topic == T_CMD and m["k"] == 40:
+            m["qdot_cmd"][5] += 1e-9
+        return m
+
+    bad = tmp_path / "tampered.mcap"
+    log_helpers.rewrite(log180[0], bad, tamper)
+    cmds = log_helpers.messages(bad, T_CMD)
+    assert [c["qdot_cmd"] for c in cmds if c["k"] != 40] == [c["qdot_cmd"] for c in read_log(log180[0]).topic(T_CMD)
+                                                              if c["k"] != 40]
+    r = runner.invoke(app, ["replay", str(bad)])
+    assert r.exit_code == 1
+    assert "first at step 40" in r.output
+    rep = replay(bad)
+    assert rep.first_mismatch == 40 and rep.max_diff == pytest.approx(1e-9, rel=1e-3)
+    # a tolerance above the change accepts it
+    assert runner.invoke(app, ["replay", str(bad), "--tolerance", "1e-8"]).exit_code == 0

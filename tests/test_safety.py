@@ -103,9 +103,15 @@ def test_position_margin_stops_only_towards_the_limit() -> None:
     with pytest.raises(SafetyStop) as e:
         g.limit(np.array([0.2, 0.0, 0.0]), obs([84, 0, 0]))
     assert e.value.reason == "joint_limit" and "5 deg margin" in e.value.detail
-    g.limit(np.array([-0.2, 0.0, 0.0]), obs([88, 0, 0]))  # inside the margin, moving away: allowed
+    # inside the margin, moving away: allowed, and passed on unchanged
+    away = g.limit(np.array([-0.2, 0.0, 0.0]), obs([88, 0, 0]))
+    np.testing.assert_array_equal(away, [-0.2, 0.0, 0.0])
     gs, _, _ = guard(simulated=True)  # a simulator: no margin unless configured
-    gs.limit(np.array([0.2, 0.0, 0.0]), obs([84, 0, 0]))
+    np.testing.assert_array_equal(gs.limit(np.array([0.2, 0.0, 0.0]), obs([84, 0, 0])), [0.2, 0.0, 0.0])
+    # ...but its limit itself still holds: 89.5 + 1.15 deg crosses 90
+    with pytest.raises(SafetyStop) as e:
+        gs.limit(np.array([0.2, 0.0, 0.0]), obs([89.5, 0, 0]))
+    assert e.value.reason == "joint_limit" and "joint 1" in e.value.detail
 
 
 def test_nan_and_nonpositive_depth_stop() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -65,10 +66,15 @@ def test_spjasm_converges_without_retreat(deg: int) -> None:
     assert r.metrics.max_qdot_applied <= 0.7 + 1e-12
 
 
-@pytest.mark.parametrize(("deg", "floor"), [(175, 20.0), (179, 100.0)])
-def test_unsaturated_esm_blows_up(deg: int, floor: float) -> None:
+@pytest.mark.parametrize("deg", [175, 179])
+def test_unsaturated_esm_blows_up(deg: int) -> None:
+    # Unsaturated in simulation ESM does converge, but only by asking for the camera roll
+    # speed 2 lambda tan(theta/2) of SPEC section 2 (22.9 rad/s at 175 deg, 114.6 at 179,
+    # lambda = 0.5): the largest joint command is at least that. A run that failed, or one
+    # that stayed slow, fails this test.
     r = run("viper850_esm_unsaturated.yaml", f"scenario.roll_deg={deg}")
-    assert (not r.converged) or r.metrics.max_qdot_cmd > floor
+    assert r.converged, r.detail
+    assert r.metrics.max_qdot_cmd >= 2 * 0.5 * math.tan(math.radians(deg) / 2)
 
 
 def test_joint_limit_is_a_named_failure() -> None:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+# dask is in the test extra: a missing dask fails here instead of skipping the tests.
+import dask.distributed  # noqa: F401
 import pytest
-
-pytest.importorskip("dask.distributed", reason="the dask extra is not installed (pip install -e '.[dask]')")
 
 from spjctl.sweep import SweepError, load_sweep, run_items_dask, run_sweep
 
