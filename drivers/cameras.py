@@ -98,9 +98,12 @@ class AnalyticCamera:
         pose_source: str = "pnp",
         seed: int = 0,
         fov: str = "ignore",
+        believed: Intrinsics | None = None,
     ) -> None:
         self.points_o = points_o
         self.intr = intrinsics
+        #: Intrinsics the pixels are normalized with (inject.fx...; None = the true ones).
+        self.believed = believed if believed is not None and believed != intrinsics else None
         self.noise_px = noise_px
         self.pose_source = pose_source
         self.enforce_fov = fov == "enforce"
@@ -108,7 +111,9 @@ class AnalyticCamera:
 
     def in_image(self, s: Array) -> bool:
         """Every point inside the image, [0, width) x [0, height) in pixels."""
-        uv = self.intr.to_pixels(s)
+        return self.uv_in_image(self.intr.to_pixels(s))
+
+    def uv_in_image(self, uv: Array) -> bool:
         w, h = self.intr.width, self.intr.height
         return bool(np.all((uv[:, 0] >= 0.0) & (uv[:, 0] < w) & (uv[:, 1] >= 0.0) & (uv[:, 1] < h)))
 
@@ -117,6 +122,17 @@ class AnalyticCamera:
         s, Z = project(cMo_true, self.points_o)
         if np.any(Z <= 0.0):
             return CameraReading(s, Z, None, False, "point_behind_camera")
+        if self.believed is not None:  # a miscalibrated camera: true pixels, believed K
+            uv = self.intr.to_pixels(s)
+            if self.noise_px > 0.0:
+                uv = uv + self.rng.normal(0.0, self.noise_px, size=s.shape)
+            s = self.believed.to_normalized(uv)
+            if self.enforce_fov and not self.uv_in_image(uv):
+                return CameraReading(s, Z, None, False, "out_of_fov")
+            cMo = cMo_true if self.pose_source == "truth" else solve_pnp(self.points_o, uv, self.believed.K)
+            if cMo is None:
+                return CameraReading(s, Z, None, False, "pose_failed")
+            return CameraReading(s, Z, cMo)
         if self.noise_px > 0.0:
             uv = self.intr.to_pixels(s) + self.rng.normal(0.0, self.noise_px, size=s.shape)
             s = self.intr.to_normalized(uv)

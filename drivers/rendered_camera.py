@@ -242,9 +242,13 @@ class RenderedCamera:
     its own holding nothing else, so it is not used.
     """
 
-    def __init__(self, client: int, fMo: Array, intrinsics: Intrinsics, cfg: RunConfig) -> None:
+    def __init__(
+        self, client: int, fMo: Array, intrinsics: Intrinsics, cfg: RunConfig, believed: Intrinsics | None = None
+    ) -> None:
         del client  # the camera's scene is its own client (plate only)
         self.intr = intrinsics
+        #: K the corners are normalized and the pose estimated with (inject.fx...; else the true K).
+        self.K = (believed or intrinsics).K
         self.tag_size = tag_size_of(cfg)
         self.points_o = square_points(cfg.target.half_size)
         self.pose_source = cfg.camera.pose_source
@@ -257,7 +261,7 @@ class RenderedCamera:
     def observe(self, fMc: Array, fMo: Array) -> CameraReading:
         gray = self.image(fMc)
         truth = inv_h(fMc) @ fMo if self.pose_source == "truth" else None
-        return tag_reading(self.detector.detect(gray), self.points_o, self.intr.K, None, gray, truth)
+        return tag_reading(self.detector.detect(gray), self.points_o, self.K, None, gray, truth)
 
     def close(self) -> None:
         self.scene.close()

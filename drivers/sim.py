@@ -17,6 +17,7 @@ import numpy as np
 
 from drivers._pybullet import pb
 from drivers.cameras import AnalyticCamera, SimCamera, camera_intrinsics
+from drivers.inject import Injector
 from spjctl.config import RunConfig
 from spjctl.driver import DriverInfo, Observation
 from spjctl.geometry import homogeneous, inv_h
@@ -114,36 +115,45 @@ class SimDriver:
         qdot_max = model.qdot_max
         if cfg.robot.speed_limit is not None:
             qdot_max = np.broadcast_to(np.asarray(cfg.robot.speed_limit, dtype=float), qdot_max.shape).copy()
+        self.target = Target(cfg)
+        intr = camera_intrinsics(cfg, model.intrinsics_640)
+        # Depth source and the errors of a simulation study (inject.*): what the controller is
+        # told (eMc, intrinsics, s*) can differ from the simulated truth.
+        self.inject = Injector(cfg, intr, model.eMc, self.target)
         self.info = DriverInfo(
             name=model.name,
             n_joints=model.chain.n,
             q_min=model.q_min,
             q_max=model.q_max,
             qdot_max=qdot_max,
-            eMc=model.eMc,
+            eMc=self.inject.eMc,
             roll_joint=model.roll_joint,
+            s_star=self.inject.s_star,
+            feature_noise=self.inject.feature_noise(cfg.camera.noise_px) if cfg.camera.kind == "analytic" else None,
+            injected=self.inject.injected,
         )
         self.q = q0
         self.arm.set_q(self.q)
         self.t = 0.0
-        self.target = Target(cfg)
         self.fMo = self.arm.link_pose("camera") @ self.target.cMo0
-        intr = camera_intrinsics(cfg, model.intrinsics_640)
         self.camera: SimCamera
         if cfg.camera.kind == "analytic":
             self.camera = AnalyticCamera(
-                self.target.points_o, intr, cfg.camera.noise_px, cfg.camera.pose_source, cfg.seed, cfg.camera.fov
+                self.target.points_o, intr, cfg.camera.noise_px, cfg.camera.pose_source, cfg.seed, cfg.camera.fov,
+                self.inject.believed,
             )
         elif cfg.camera.kind == "rendered":
             from drivers.rendered_camera import RenderedCamera
 
-            self.camera = RenderedCamera(self.arm.client, self.fMo, intr, cfg)
+            self.camera = RenderedCamera(self.arm.client, self.fMo, intr, cfg, self.inject.believed)
         else:
             raise ValueError(f"camera.kind {cfg.camera.kind!r} is not available in simulation")
 
     def read(self) -> Observation:
         fMc = self.arm.link_pose("camera")
         r = self.camera.observe(fMc, self.fMo)
+        if not self.inject.passthrough:
+            r = self.inject(r, fMc, self.fMo)
         return Observation(
             t=self.t,
             q=self.q.copy(),

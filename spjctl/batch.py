@@ -528,16 +528,18 @@ def fmt(v: Any, digits: int = 4) -> str:
 
 
 def converged(row: dict[str, Any]) -> bool:
-    return row.get("reason") == "converged"
+    """A success: converged, or settled at a noisy camera's floor (marked 'S' in tables)."""
+    return row.get("reason") in ("converged", "settled")
 
 
 def iter_cell(row: dict[str, Any]) -> str:
-    """'119 (56)' like the paper, or 'NC (reason: detail)'."""
+    """'119 (56)' like the paper, 'S 119 (56)' when settled, or 'NC (reason: detail)'."""
     if not converged(row):
         detail = str(row.get("detail") or "")
         return f"NC ({row.get('reason')}: {detail})" if detail else f"NC ({row.get('reason')})"
     it, rfm = row.get("iterations"), _num(row.get("rfm_iterations"))
-    return f"{fmt(it)} ({fmt(rfm)})" if rfm else f"{fmt(it)}"
+    mark = "S " if row.get("reason") == "settled" else ""
+    return f"{mark}{fmt(it)} ({fmt(rfm)})" if rfm else f"{mark}{fmt(it)}"
 
 
 def qdot_cell(row: dict[str, Any]) -> str:
@@ -880,7 +882,7 @@ def _summary(exp: Any, rows: dict[str, dict[str, Any]]) -> Table:
         r = rows.get(ep.id)
         if r is None:
             continue
-        ok = r["reason"] == "converged"
+        ok = converged(r)
         it = iter_cell(r)
         r_mm = r.get("retreat_mm")
         t.add_row(
@@ -949,7 +951,7 @@ def batch_command(
         task = progress.add_task(exp.name, total=None, last="")
 
         def on_done(row: dict[str, Any], done: int, total: int) -> None:
-            ok = row["reason"] == "converged"
+            ok = converged(row)
             if not ok:
                 failed.append(row["id"])
             mark = "[green]✓[/]" if ok else f"[red]NC {row['reason']}[/]"

@@ -56,7 +56,7 @@ def metrics_table(title: str, result_reason: str, detail: str, m: dict, dt: floa
     t = Table(title=title, show_header=True, header_style="bold")
     t.add_column("metric")
     t.add_column("value", justify="right")
-    ok = result_reason == "converged"
+    ok = result_reason in ("converged", "settled")  # settled: at a noisy camera's floor (spjctl.loop)
     t.add_row("outcome", f"[{'green' if ok else 'red'}]{result_reason}[/] ({detail})")
     t.add_row("iterations (RFM)", f"{m['iterations']} ({m['rfm_iterations']})")
     coarse = m.get("coarse_iterations")
@@ -117,7 +117,7 @@ def run(
             console.print(f"loop timing: {TimingStats(**result.timing).summary()}", highlight=False)
         if path:
             console.print(f"log: {path}")
-    if not result.converged:
+    if not result.succeeded:
         err_console.print(f"[red]run failed: {result.reason}[/] ({result.detail})")
         raise typer.Exit(EXIT_FAIL)
 

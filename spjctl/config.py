@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 
 class ConfigError(Exception):
@@ -155,6 +155,17 @@ class CameraConfig(_Model):
     fov: Literal["ignore", "enforce"] = "ignore"
     #: Pose for switching and MESM: cv2.solvePnP on the image points, or the simulator's truth.
     pose_source: Literal["pnp", "truth"] = "pnp"
+    #: Depths Z of the interaction matrix L_s (3): "true" (the simulator's, as ViSP's
+    #: simulation), "estimated" (z of each model point under the pose estimate, what a real
+    #: camera gives), "desired" (the constant Z* of the desired pose, the classic IBVS
+    #: approximation). Unset: "true" for the analytic camera, "estimated" for cameras that
+    #: detect a tag in an image (resolved in the recorded config).
+    depth: Literal["true", "estimated", "desired"] | None = None
+
+    @field_validator("depth", mode="before")
+    @classmethod
+    def _depth_true(cls, v: Any) -> Any:
+        return "true" if v is True else v  # YAML reads a bare `true` as a boolean
     # Rendered / OpenCV camera options.
     #: Edge of the tag's black square (m); unset = 2 x target.half_size (the target's model
     #: points are the tag corners), set = must agree with it for a camera that sees a tag.
@@ -170,6 +181,42 @@ class CameraConfig(_Model):
 IMAGE_THRESHOLD = 1e-3
 
 
+def resolve_depth(camera: CameraConfig) -> str:
+    """camera.depth, or its default for the camera kind; drivers write it back so the log says it."""
+    if camera.depth is None:
+        camera.depth = "true" if camera.kind == "analytic" else "estimated"
+    return camera.depth
+
+
+class InjectConfig(_Model):
+    """Errors injected into a simulation study (simulator drivers only; drivers.inject).
+
+    Random draws (the hand-eye error's axes, the dropped frames) come from ``seed``
+    and the values drawn are recorded in the log (driver_info.injected). Pixel noise
+    is ``camera.noise_px``.
+    """
+
+    #: The depths given to the law are depth_scale x the camera.depth source.
+    depth_scale: float = Field(1.0, gt=0)
+    #: Relative error of the focal lengths the controller believes: px' = px (1 + fx).
+    fx: float = Field(0.0, gt=-1)
+    fy: float = Field(0.0, gt=-1)
+    #: Error of the believed principal point, pixels: u0' = u0 + cx, v0' = v0 + cy.
+    cx: float = 0.0
+    cy: float = 0.0
+    #: Hand-eye error: the believed eMc is the true one times a rotation of this angle
+    #: about a random axis and a translation of this length in a random direction (seeded).
+    eMc_rot_deg: float = Field(0.0, ge=0)
+    eMc_trans_mm: float = Field(0.0, ge=0)
+    #: The camera reading the loop gets is this many periods old (the joint state is not).
+    latency_frames: int = Field(0, ge=0)
+    #: Probability that a frame is lost (reading invalid, reason "frame_dropped"; seeded).
+    drop_rate: float = Field(0.0, ge=0, lt=1)
+
+    def active(self) -> bool:
+        return self != InjectConfig()
+
+
 class LoopConfig(_Model):
     dt: float = Field(0.04, gt=0)
     max_iterations: int = Field(3000, gt=0)
@@ -182,6 +229,12 @@ class LoopConfig(_Model):
     coarse_threshold: float = Field(1e-2, gt=0)
     #: Diverged when |e|_2 exceeds this multiple of its initial value.
     divergence_factor: float = Field(10.0, gt=1)
+    #: Settled (a success reported apart from converged) when a camera with a noise model
+    #: (the analytic camera's noise_px) keeps |e|_2 < settle_factor x its noise floor for
+    #: settle_iterations consecutive iterations. The floor is the RMS |e|_2 of pure pixel
+    #: noise, sigma sqrt(sum over points of 1/px^2 + 1/py^2) (1.63e-3 at 0.5 px, 868 px).
+    settle_factor: float = Field(2.0, gt=0)
+    settle_iterations: int = Field(25, gt=0)
     realtime: bool = False
     deadline_factor: float = Field(2.0, gt=1)
 
@@ -221,6 +274,7 @@ class RunConfig(_Model):
     loop: LoopConfig = LoopConfig()
     record: RecordConfig = RecordConfig()
     safety: SafetyConfig = SafetyConfig()
+    inject: InjectConfig = InjectConfig()
     dry_run: bool = False
 
     @model_validator(mode="after")
@@ -235,6 +289,8 @@ class RunConfig(_Model):
             )
         if "threshold" not in self.loop.model_fields_set and self.camera.kind != "analytic":
             self.loop.threshold = IMAGE_THRESHOLD
+        if self.camera.depth == "true" and self.camera.kind == "opencv":
+            raise ValueError("camera.depth true: an OpenCV camera has no true depth (use estimated or desired)")
         return self
 
 

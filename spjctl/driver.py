@@ -14,7 +14,7 @@ import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -38,6 +38,14 @@ class DriverInfo:
     eMc: Array  # 4x4 hand-eye transform (camera in end-effector frame)
     roll_joint: int  # 0-based index of the joint that rolls the camera (part Jacobian default)
     simulated: bool = True
+    #: Desired features (k, 2) as this camera reports them at the desired pose, when they are
+    #: not the target model's (a miscalibrated simulated camera: teach-by-showing).
+    s_star: Array | None = None
+    #: RMS of |e|_2 that the camera's pixel noise alone gives (its noise floor, normalized
+    #: units), when the camera has a noise model; None = none (loop.settle_factor).
+    feature_noise: float | None = None
+    #: Errors a simulation study injected (drivers.inject), recorded in the log; None = none.
+    injected: dict[str, Any] | None = None
 
 
 @dataclass

@@ -26,6 +26,8 @@ from spjctl.target import Target
 
 REASONS = {
     "converged": "|e|_2 fell below loop.threshold",
+    "settled": "a noisy camera's |e|_2 stayed below loop.settle_factor x its noise floor for "
+    "loop.settle_iterations iterations (a success, reported apart from converged)",
     "diverged": "|e|_2 grew beyond loop.divergence_factor x its initial value",
     "joint_limit": "the next command would cross a joint limit",
     "point_behind_camera": "a target point has depth <= 0",
@@ -36,6 +38,17 @@ REASONS = {
     "error": "an exception in the driver or the controller",
     **SAFETY_REASONS,
 }
+
+
+#: Outcomes that are a success (the others are named failures).
+SUCCESS_REASONS = frozenset({"converged", "settled"})
+
+
+def settle_threshold(cfg: RunConfig, feature_noise: float | None) -> float | None:
+    """|e|_2 below which a noisy loop counts as settled: settle_factor x the noise floor."""
+    if feature_noise is None or not feature_noise > 0.0:
+        return None
+    return cfg.loop.settle_factor * feature_noise
 
 
 @dataclass
@@ -49,12 +62,16 @@ class RunResult:
     def converged(self) -> bool:
         return self.reason == "converged"
 
+    @property
+    def succeeded(self) -> bool:
+        """Converged, or settled at a noisy camera's floor."""
+        return self.reason in SUCCESS_REASONS
+
 
 def build_controller(cfg: RunConfig, driver: Driver, target: Target) -> Controller:
     info = driver.info
-    return Controller(
-        cfg.controller, target.s_star, target.Z_star, target.cdMo, info.eMc, info.n_joints, info.roll_joint
-    )
+    s_star = target.s_star if info.s_star is None else info.s_star  # a taught s* (drivers.inject)
+    return Controller(cfg.controller, s_star, target.Z_star, target.cdMo, info.eMc, info.n_joints, info.roll_joint)
 
 
 def _finite(*arrays: np.ndarray | None) -> bool:
@@ -80,6 +97,8 @@ def run_loop(
     held = 0
     sigma_prev = 0
     reason, detail = "budget", f"{lp.max_iterations} iterations"
+    settle = settle_threshold(cfg, info.feature_noise)
+    streak = 0  # consecutive iterations below the settle threshold
     guard = Supervisor(cfg, driver, sink)
     try:
         for k in range(lp.max_iterations):
@@ -115,6 +134,14 @@ def run_loop(
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 reason, detail = "converged", f"|e|_2 = {out.err_norm:.3g}"
                 break
+            if settle is not None:
+                streak = streak + 1 if out.err_norm < settle else 0
+                if streak >= lp.settle_iterations:
+                    acc.step(out.sigma, out.err_norm, out.cond, zero, zero, out.tie_break)
+                    sink.iteration(IterationRecord(k, obs, eJe, out, zero))
+                    reason = "settled"
+                    detail = f"|e|_2 < {settle:.3g} for {streak} iterations (since k = {k - streak + 1})"
+                    break
             if not _finite(out.qdot):
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 reason, detail = "nan", "non-finite command"

@@ -48,9 +48,10 @@ def controller_from_log(data: LogData, cfg: RunConfig) -> Controller:
     target = Target(cfg)
     n = int(di["n_joints"])
     eMc = np.asarray(orjson.loads(di["eMc"]), dtype=np.float64).reshape(4, 4)
-    return Controller(
-        cfg.controller, target.s_star, target.Z_star, target.cdMo, eMc, n, int(di["roll_joint"])
-    )
+    s_star = target.s_star  # unless the camera taught its own (drivers.inject)
+    if "s_star" in di:
+        s_star = np.asarray(orjson.loads(di["s_star"]), dtype=np.float64).reshape(-1, 2)
+    return Controller(cfg.controller, s_star, target.Z_star, target.cdMo, eMc, n, int(di["roll_joint"]))
 
 
 def replay(path: str | Path, tolerance: float = 0.0) -> ReplayReport:

@@ -254,6 +254,15 @@ class KortexDriver:
             simulated=False,
         )
         target = Target(cfg)
+        if cfg.inject.active():
+            raise ConfigError(f"inject: errors are injected into the simulator drivers only, not {cfg.driver}")
+        if camera_kind == "opencv" and cfg.camera.depth == "true":
+            raise ConfigError("camera.depth: true needs a simulated camera (an OpenCV camera estimates depth)")
+        from drivers.cameras import camera_intrinsics
+        from drivers.inject import Injector
+
+        # Depth source only (camera.depth): estimated, the camera's own, unless desired is asked for.
+        self.inject = Injector(cfg, camera_intrinsics(cfg, jaco2.INTRINSICS_640), jaco2.EMC, target)
         if camera_kind == "opencv":
             from drivers.opencv_camera import OpenCvCamera
 
@@ -298,12 +307,16 @@ class KortexDriver:
         if self.virtual:
             fMc = self._fMc(self.q)
             r = self.camera.observe(fMc, self.fMo)
+            if not self.inject.passthrough:
+                r = self.inject(r, fMc, self.fMo)
             return Observation(
                 t=t, q=self.q.copy(), s=r.s, Z=r.Z, cMo=r.cMo, valid=r.valid, reason=r.reason,
                 cMo_true=inv_h(fMc) @ self.fMo, fMc_true=fMc, fMo_true=self.fMo, image=r.image,
                 corners_px=r.corners_px,
             )
         r = self.camera.observe(None, None)
+        if not self.inject.passthrough:
+            r = self.inject(r, None, None)
         return Observation(
             t=t, q=self.q.copy(), s=r.s, Z=r.Z, cMo=r.cMo, valid=r.valid, reason=r.reason, image=r.image,
             corners_px=r.corners_px,

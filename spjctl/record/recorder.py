@@ -57,6 +57,10 @@ class McapRecorder:
                 "roll_joint": str(info.roll_joint),
             },
         }
+        if info.s_star is not None:  # a taught s* (drivers.inject): replay needs it
+            meta["driver_info"]["s_star"] = _dumps(_flat(info.s_star)).decode()
+        if info.injected is not None:  # the errors of a simulation study, as drawn
+            meta["driver_info"]["injected"] = orjson.dumps(info.injected).decode()
         self._proc = _writer_process() if getattr(cfg.record, "writer", "inline") == "process" else None
         self._lw: _LogWriter | None = None
         if self._proc is None:
