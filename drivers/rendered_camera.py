@@ -6,7 +6,7 @@ The sensing chain of the paper's real experiment (section IV-G), in simulation:
    textured quad with exact UVs, in a PyBullet DIRECT client of its own that
    holds only the plate: an eye-in-hand camera never sees the arm carrying
    it, so the same camera serves both simulated arms. (Measured with
-   :func:`bench_render`: the Viper850's shapes, behind the camera, cost
+   :func:`bench_render` with the Viper850's model: its shapes, behind the camera, cost
    TinyRenderer nothing visible, 14.1 vs 12.3 ms a plain 640x480 frame;
    what costs is each covered pixel, ~0.15 us, and the clearing of the
    frame, ~10 ms at 640x480.)
@@ -67,6 +67,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -76,6 +77,9 @@ from drivers.cameras import CameraReading, Intrinsics
 from spjctl.config import RunConfig
 from spjctl.geometry import homogeneous, inv_h, quaternion_from_matrix, rot_x
 from spjctl.target import project, square_points
+
+if TYPE_CHECKING:
+    from drivers.models.robot import RobotModel
 
 try:  # pybullet without its stderr banner, when the shared helper is there
     from drivers._pybullet import pb
@@ -320,24 +324,40 @@ def bench_rendered_loop(width: int, height: int, iterations: int, driver: str = 
     return count / elapsed if elapsed > 0 else math.nan
 
 
-def bench_render(width: int, height: int, frames: int = 30, with_arm: bool = False) -> dict[str, float]:
+def bench_render(
+    width: int,
+    height: int,
+    frames: int = 30,
+    model: RobotModel | None = None,
+    with_arm: bool = False,
+    intrinsics_640: tuple[float, float, float, float] = (868.0, 869.0, 320.0, 240.0),
+) -> dict[str, float]:
     """Median ms per frame: rendering the camera's frame, and detecting + refining the tag.
 
-    The Viper850's 180 deg start (tag 0.09 m at 1 m). ``with_arm`` loads the
-    arm's URDF into the camera's client too, to measure what drawing it would cost.
+    The tag (0.09 m) 1 m in front of the camera, turned 180 deg. With a
+    ``model`` the camera sits where the model's q0 puts it, with the model's
+    intrinsics, and ``with_arm`` loads the model's URDF into the camera's
+    client too, to measure what drawing the arm would cost. The camera itself
+    knows no robot: the caller hands the model in.
     """
-    from drivers.urdf_gen import URDF_DIR
-    from drivers.viper850 import CHAIN, EMC, INTRINSICS_640, Q0
-
+    fMc = np.eye(4)
+    if model is not None:
+        fMc = model.fMc(model.q0)
+        intrinsics_640 = model.intrinsics_640
     sx, sy = width / 640.0, height / 480.0
-    px, py, u0, v0 = INTRINSICS_640
+    px, py, u0, v0 = intrinsics_640
     intr = Intrinsics(px * sx, py * sy, u0 * sx, v0 * sy, width, height)
-    fMc = CHAIN.fMe(Q0) @ EMC
     fMo = fMc @ homogeneous(np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 0.0, 1.0]))
     scene = TagScene(0.09, fMo)
-    if with_arm:
-        arm = pb.loadURDF(str(URDF_DIR / "viper850.urdf"), useFixedBase=True, physicsClientId=scene.client)
-        for j, qj in enumerate(Q0):
+    if with_arm and model is not None:
+        from drivers.urdf_gen import urdf_path
+
+        arm = pb.loadURDF(str(urdf_path(model)), useFixedBase=True, physicsClientId=scene.client)
+        revolute = [
+            j for j in range(pb.getNumJoints(arm, physicsClientId=scene.client))
+            if pb.getJointInfo(arm, j, physicsClientId=scene.client)[2] == pb.JOINT_REVOLUTE
+        ]
+        for j, qj in zip(revolute, model.q0, strict=True):
             pb.resetJointState(arm, j, float(qj), physicsClientId=scene.client)
     det = TagDetector(tag_id=TAG_ID, refine=True)
     t_r, t_d = [], []

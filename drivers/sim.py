@@ -1,15 +1,23 @@
-"""PyBullet simulation of an arm with an eye-in-hand camera (DIRECT mode).
+"""One PyBullet simulator for any robot model (DIRECT mode): entry points ``sim``, ``<model>-sim``.
 
-PyBullet holds the world: the arm built from its URDF, the camera link, the
-target. Joint motion is kinematic integration q <- q + q_dot dt (ViSP's
-simulator does the same), written with resetJointState. The camera pose the
-camera sees from is PyBullet's link pose, so the URDF is what the controller's
-DH model is tested against, not the model itself.
+Truth is the float64 kinematic model (:class:`drivers.models.RobotModel`):
+the camera pose the camera sees from, the link poses and hence the target's
+projection are fMe(q) eMc in float64. PyBullet is the scene: the arm built
+from the model's URDF (``drivers/urdf/``), kept in step with q so that
+anything looking at the world sees the same arm; its ``getLinkState`` returns
+float32 numbers (a 1e-8 rad joint move changed the camera pose by 4.7e-10,
+20x too little, and positions were up to 6e-8 m off the model), which is why
+it is not the truth: with it, ESM at exactly 180 deg could never leave its
+equilibrium by round-off as a float64 simulation (and ViSP's C++) does.
+The tests check that PyBullet agrees with the model to float32 precision.
+
+Joint motion is kinematic integration q <- q + q_dot dt (ViSP's simulator
+does the same). The camera (analytic or rendered) takes its intrinsics and
+mounting from here: the model's defaults unless the config gives them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
@@ -18,28 +26,14 @@ import numpy as np
 from drivers._pybullet import pb
 from drivers.cameras import AnalyticCamera, SimCamera, camera_intrinsics
 from drivers.inject import Injector
-from spjctl.config import RunConfig
+from drivers.models import SIM_DRIVER_MODELS, RobotModel, get_model
+from drivers.urdf_gen import urdf_path
+from spjctl.config import ConfigError, RunConfig
 from spjctl.driver import DriverInfo, Observation
 from spjctl.geometry import homogeneous, inv_h
-from spjctl.kinematics import DHChain
 from spjctl.target import Target
 
 Array = np.ndarray
-
-
-
-@dataclass(frozen=True)
-class ArmModel:
-    name: str
-    urdf: Path
-    chain: DHChain
-    eMc: Array
-    q_min: Array
-    q_max: Array
-    qdot_max: Array
-    q0: Array
-    roll_joint: int
-    intrinsics_640: tuple[float, float, float, float]
 
 
 class PyBulletArm:
@@ -83,7 +77,7 @@ class PyBulletArm:
         return np.array([s[0] for s in states])
 
     def link_pose(self, name: str) -> Array:
-        """World pose (4x4) of a URDF link frame."""
+        """World pose (4x4) of a URDF link frame, as PyBullet has it (float32 precision)."""
         st = pb.getLinkState(
             self.body, self.links[name], computeForwardKinematics=True, physicsClientId=self.client
         )
@@ -102,29 +96,61 @@ class PyBulletArm:
         self.client = -1
 
 
-class SimDriver:
-    """Driver over a PyBullet arm and a simulated camera (analytic or rendered)."""
+def resolve_model(cfg: RunConfig) -> RobotModel:
+    """The model a simulator driver simulates: ``robot.model``, else the entry point's own.
 
-    def __init__(self, cfg: RunConfig, model: ArmModel) -> None:
+    ``<model>-sim`` names its model; a different ``robot.model`` with it is a
+    contradiction (use driver ``sim``). Bad names: :class:`ConfigError`.
+    """
+    own = SIM_DRIVER_MODELS.get(cfg.driver)
+    name = cfg.robot.model or own or "viper850"
+    if own is not None and cfg.robot.model is not None and cfg.robot.model != own:
+        raise ConfigError(
+            f"robot.model: {cfg.robot.model} contradicts driver {cfg.driver} (simulates {own}); "
+            f"use driver sim or {cfg.robot.model}-sim"
+        )
+    try:
+        return get_model(name)
+    except KeyError as exc:
+        raise ConfigError(f"robot.model: {exc.args[0]}") from None
+
+
+def model_limits(cfg: RunConfig, model: RobotModel) -> tuple[Array, Array]:
+    try:
+        return model.limits(cfg.robot.joint_limits)
+    except KeyError as exc:
+        raise ConfigError(f"robot.joint_limits: {exc.args[0]}") from None
+
+
+class SimDriver:
+    """Driver over a float64 kinematic model, its PyBullet scene and a simulated camera."""
+
+    def __init__(self, cfg: RunConfig, model: RobotModel, name: str | None = None) -> None:
         self.model = model
+        self.chain = model.chain
+        self.eMc = model.eMc
         self.dt = cfg.loop.dt
-        self.arm = PyBulletArm(model.urdf)
+        n = model.n
         q0 = np.asarray(cfg.robot.q0, dtype=float) if cfg.robot.q0 is not None else model.q0.copy()
-        if q0.shape != (model.chain.n,):
-            raise ValueError(f"robot.q0 needs {model.chain.n} values, got {q0.size}")
-        qdot_max = model.qdot_max
+        if q0.shape != (n,):
+            raise ConfigError(f"robot.q0: model {model.name} has {n} joints, got {q0.size} values")
+        q_min, q_max = model_limits(cfg, model)
+        qdot_max = model.qdot_max.copy()
         if cfg.robot.speed_limit is not None:
-            qdot_max = np.broadcast_to(np.asarray(cfg.robot.speed_limit, dtype=float), qdot_max.shape).copy()
+            want = np.asarray(cfg.robot.speed_limit, dtype=float)
+            if want.ndim == 1 and want.shape != (n,):
+                raise ConfigError(f"robot.speed_limit: model {model.name} has {n} joints, got {want.size} values")
+            qdot_max = np.broadcast_to(want, (n,)).copy()
         self.target = Target(cfg)
         intr = camera_intrinsics(cfg, model.intrinsics_640)
         # Depth source and the errors of a simulation study (inject.*): what the controller is
-        # told (eMc, intrinsics, s*) can differ from the simulated truth.
+        # told (eMc, intrinsics, s*) can differ from the simulated truth (self.eMc, the model's).
         self.inject = Injector(cfg, intr, model.eMc, self.target)
         self.info = DriverInfo(
-            name=model.name,
-            n_joints=model.chain.n,
-            q_min=model.q_min,
-            q_max=model.q_max,
+            name=name or f"{model.name}-sim",
+            n_joints=n,
+            q_min=q_min,
+            q_max=q_max,
             qdot_max=qdot_max,
             eMc=self.inject.eMc,
             roll_joint=model.roll_joint,
@@ -132,10 +158,12 @@ class SimDriver:
             feature_noise=self.inject.feature_noise(cfg.camera.noise_px) if cfg.camera.kind == "analytic" else None,
             injected=self.inject.injected,
         )
+        self.arm = PyBulletArm(urdf_path(model))
         self.q = q0
-        self.arm.set_q(self.q)
+        self._scene_q: Array | None = None  # q the PyBullet arm was last set to
         self.t = 0.0
-        self.fMo = self.arm.link_pose("camera") @ self.target.cMo0
+        self.sync_scene()
+        self.fMo = self.scene_link_pose("camera") @ self.target.cMo0
         self.camera: SimCamera
         if cfg.camera.kind == "analytic":
             self.camera = AnalyticCamera(
@@ -147,10 +175,25 @@ class SimDriver:
 
             self.camera = RenderedCamera(self.arm.client, self.fMo, intr, cfg, self.inject.believed)
         else:
-            raise ValueError(f"camera.kind {cfg.camera.kind!r} is not available in simulation")
+            raise ConfigError(f"camera.kind: {cfg.camera.kind!r} is not available in simulation")
+
+    def fMc(self, q: Array) -> Array:
+        """Camera pose (float64 model): the truth the camera sees from."""
+        return self.chain.fMe(q) @ self.eMc
+
+    def sync_scene(self) -> None:
+        """Put the PyBullet arm at q (the scene follows the model; it never leads it)."""
+        if self._scene_q is None or not np.array_equal(self._scene_q, self.q):
+            self.arm.set_q(self.q)
+            self._scene_q = self.q
+
+    def scene_link_pose(self, link: str) -> Array:
+        """A link's pose as PyBullet has it (float32), the arm synced to q first."""
+        self.sync_scene()
+        return self.arm.link_pose(link)
 
     def read(self) -> Observation:
-        fMc = self.arm.link_pose("camera")
+        fMc = self.scene_link_pose("camera")
         r = self.camera.observe(fMc, self.fMo)
         if not self.inject.passthrough:
             r = self.inject(r, fMc, self.fMo)
@@ -170,11 +213,12 @@ class SimDriver:
         )
 
     def eJe(self, q: Array) -> Array:
-        return self.model.chain.eJe(q)
+        return self.chain.eJe(q)
 
     def write(self, qdot: Array) -> None:
+        # The PyBullet arm follows lazily (sync_scene): nothing in the loop reads it,
+        # and setting it is ~half the cost of a simulated iteration's kinematics.
         self.q = self.q + np.asarray(qdot, dtype=float) * self.dt
-        self.arm.set_q(self.q)
         self.t += self.dt
 
     def stop(self) -> None:
@@ -184,4 +228,12 @@ class SimDriver:
         close_camera = getattr(self.camera, "close", None)  # the rendered camera has its own client
         if close_camera is not None:
             close_camera()
+        self.sync_scene()
         self.arm.close()
+
+
+def make_sim(cfg: RunConfig) -> SimDriver:
+    """Entry points ``sim`` (model = ``robot.model``, default viper850) and ``<model>-sim``."""
+    model = resolve_model(cfg)
+    name = cfg.driver if cfg.driver in SIM_DRIVER_MODELS else f"{model.name}-sim"
+    return SimDriver(cfg, model, name=name)

@@ -1,11 +1,16 @@
-"""Write a URDF from a DH table (simple shapes, exact kinematics).
+"""Write the URDF of a robot model (:class:`drivers.models.RobotModel`): simple shapes, exact kinematics.
 
-URDF link ``link_i`` is DH frame i-1 turned by joint i (before the link's
-d, a, alpha), so joint i+1's origin is Tz(d_i) Tx(a_i) Rx(alpha_i) Rz(offset_{i+1})
-and its axis is z times the row's sign. A fixed ``ee`` joint carries the
-tool transform (link ``ee``, the end-effector frame e of eJe and eMc) and a
-fixed ``camera`` joint carries eMc. Regenerate the
-committed files with ``python -m drivers.urdf_gen``.
+The model is data; this module never imports a particular robot (only
+:func:`main` walks the registry to regenerate the committed files:
+``python -m drivers.urdf_gen``).
+
+DH chains: URDF link ``link_i`` is DH frame i-1 turned by joint i (before the
+link's d, a, alpha), so joint i+1's origin is Tz(d_i) Tx(a_i) Rx(alpha_i)
+Rz(offset_{i+1}) and its axis is z times the row's sign. URDF chains (Kinova's
+Gen3): the published joint origins, written as given. Either way a fixed
+``ee`` joint carries the tool transform (link ``ee``, the end-effector frame e
+of eJe and eMc) and a fixed ``camera`` joint carries eMc; a joint without
+position limits is ``continuous``. Cylinders join consecutive joint origins.
 """
 
 from __future__ import annotations
@@ -15,10 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.models.robot import RobotModel
 from spjctl.geometry import rot_z, rpy_from_matrix
-from spjctl.kinematics import DHChain, DHRow, dh_matrix
+from spjctl.kinematics import DHChain, DHRow, URDFChain, dh_matrix
 
 URDF_DIR = Path(__file__).parent / "urdf"
+
+
+def _xyz_rpy(xyz: tuple[float, float, float], rpy: tuple[float, float, float]) -> str:
+    return '<origin xyz="{:.17g} {:.17g} {:.17g}" rpy="{:.17g} {:.17g} {:.17g}"/>'.format(*xyz, *rpy)
 
 
 def _origin(M: np.ndarray) -> str:
@@ -137,10 +147,73 @@ def dh_to_urdf(
     return "".join(out)
 
 
-def generate_all() -> dict[str, str]:
-    from drivers import jaco2, viper850
+def _limit(lo: float, hi: float, qdot_max: float) -> tuple[str, str]:
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return "continuous", f'<limit effort="100" velocity="{qdot_max:.6g}"/>'
+    return "revolute", f'<limit lower="{lo:.12g}" upper="{hi:.12g}" effort="100" velocity="{qdot_max:.6g}"/>'
 
-    return {"viper850.urdf": viper850.urdf_text(), "jaco2.urdf": jaco2.urdf_text()}
+
+def urdf_chain_to_urdf(
+    name: str,
+    chain: URDFChain,
+    q_min: np.ndarray,
+    q_max: np.ndarray,
+    qdot_max: np.ndarray,
+    eMc: np.ndarray,
+    radius: float = 0.04,
+) -> str:
+    """URDF text of a published joint chain: origins as given, ``ee`` = chain.tool, ``camera`` = eMc."""
+    out = [f'<?xml version="1.0"?>\n<robot name="{name}">\n', _link("base_link", "", 0.0)]
+    grey, orange = "0.6 0.6 0.65 1", "0.95 0.55 0.1 1"
+    parent = "base_link"
+    for i, j in enumerate(chain.joints):
+        child = f"link_{i + 1}"
+        nxt = chain.joints[i + 1].origin if i + 1 < chain.n else chain.tool
+        out.append(_link(child, _segment_visual(nxt[:3, 3], radius, orange if i % 2 else grey)))
+        jtype, limit = _limit(q_min[i], q_max[i], qdot_max[i])
+        out.append(
+            f'  <joint name="joint_{i + 1}" type="{jtype}">\n    <parent link="{parent}"/><child link="{child}"/>\n'
+            f'    {_xyz_rpy(j.xyz, j.rpy)}<axis xyz="0 0 {j.axis_sign:g}"/>{limit}\n  </joint>\n'
+        )
+        parent = child
+    out.append(_tail(parent, chain.tool, eMc))
+    return "".join(out)
+
+
+def _tail(parent: str, tool: np.ndarray, eMc: np.ndarray) -> str:
+    cam_vis = (
+        '<visual><origin xyz="0 0 -0.02" rpy="0 0 0"/><geometry><box size="0.04 0.04 0.04"/></geometry>'
+        '<material name="cam"><color rgba="0.1 0.1 0.1 1"/></material></visual>'
+    )
+    return (
+        _link("ee", "", 0.1)
+        + f'  <joint name="ee_joint" type="fixed">\n    <parent link="{parent}"/><child link="ee"/>\n'
+        f"    {_origin(tool)}\n  </joint>\n"
+        + _link("camera", cam_vis, 0.05)
+        + '  <joint name="camera_joint" type="fixed">\n    <parent link="ee"/><child link="camera"/>\n'
+        f"    {_origin(eMc)}\n  </joint>\n"
+        + "</robot>\n"
+    )
+
+
+def urdf_text(model: RobotModel) -> str:
+    """The URDF of a model (hardware joint limits, the model's speeds)."""
+    lo, hi = model.limits("hardware")
+    if isinstance(model.chain, DHChain):
+        return dh_to_urdf(
+            model.name, model.chain, lo, hi, model.qdot_max, model.eMc, radius=model.link_radius, flange=model.flange
+        )
+    return urdf_chain_to_urdf(model.name, model.chain, lo, hi, model.qdot_max, model.eMc, radius=model.link_radius)
+
+
+def urdf_path(model: RobotModel) -> Path:
+    return URDF_DIR / model.urdf_file
+
+
+def generate_all() -> dict[str, str]:
+    from drivers.models import MODEL_NAMES, get_model
+
+    return {get_model(n).urdf_file: urdf_text(get_model(n)) for n in MODEL_NAMES}
 
 
 def main() -> None:

@@ -121,9 +121,17 @@ class KortexFakeConfig(_Model):
     journal: str | None = None
 
 
+#: Kinematic models (``drivers.models``; the core names them, it does not import them).
+ROBOT_MODELS = ("viper850", "jaco2", "gen3", "gen3-6dof")
+
+
 class RobotConfig(_Model):
     """Robot options; each driver uses what applies to it."""
 
+    #: Kinematic model, independent of the transport: None = the driver's own
+    #: (viper850-sim: viper850, jaco2-sim: jaco2, gen3-sim: gen3, gen3-6dof-sim: gen3-6dof,
+    #: sim: viper850). ``drivers.models.get_model(name)`` gives its joints, limits, speeds, eMc.
+    model: Literal["viper850", "jaco2", "gen3", "gen3-6dof"] | None = None
     joint_limits: Literal["hardware", "simulator"] = "hardware"
     q0: list[float] | None = None
     #: Per-joint speed limit (rad/s) for saturation; None = driver default (0.7 for the Viper850).

@@ -133,3 +133,152 @@ class DHChain:
         J[:3] = Re.T @ fJ[:, :3].T
         J[3:] = Re.T @ fJ[:, 3:].T
         return J
+
+
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> Array:
+    """URDF origin rotation R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def origin_matrix(xyz: tuple[float, float, float], rpy: tuple[float, float, float]) -> Array:
+    """4x4 transform of a URDF ``<origin xyz rpy>``."""
+    M = np.eye(4)
+    M[:3, :3] = rpy_matrix(*rpy)
+    M[:3, 3] = xyz
+    return M
+
+
+@dataclass(frozen=True)
+class URDFJoint:
+    """A revolute URDF joint: child = parent . origin(xyz, rpy) . Rot(axis, q), axis (0, 0, +-1)."""
+
+    xyz: tuple[float, float, float]
+    rpy: tuple[float, float, float]
+    axis_sign: float = 1.0
+
+    @property
+    def origin(self) -> Array:
+        return origin_matrix(self.xyz, self.rpy)
+
+
+@dataclass(frozen=True)
+class URDFChain:
+    """fMe(q) = base . O_1 Rz(s_1 q_1) . O_2 Rz(s_2 q_2) ... O_n Rz(s_n q_n) . tool.
+
+    The serial chain of a URDF whose revolute joints turn about their own z
+    axis (Kinova's Gen3 descriptions), joint origins O_i carried over as
+    published. Same interface as :class:`DHChain` (``n``, ``frames``,
+    ``fMe``, ``fJe``, ``eJe``).
+    """
+
+    joints: tuple[URDFJoint, ...]
+    base: Array = field(default_factory=lambda: np.eye(4))
+    tool: Array = field(default_factory=lambda: np.eye(4))
+
+    def __post_init__(self) -> None:
+        # The origins as Python floats, once: eJe runs on the hot path.
+        origins = []
+        for j in self.joints:
+            O = j.origin
+            origins.append((tuple(float(v) for v in O[:3, :3].reshape(-1)), tuple(float(v) for v in O[:3, 3])))
+        object.__setattr__(self, "_origins", tuple(origins))
+
+    @property
+    def n(self) -> int:
+        return len(self.joints)
+
+    def frames(self, q: Array) -> list[Array]:
+        """Base-frame poses of the joint frames after each joint (frame i turned by q_i), base first."""
+        T = self.base.copy()
+        out = [T]
+        for j, qi in zip(self.joints, q, strict=True):
+            c, s = math.cos(j.axis_sign * qi), math.sin(j.axis_sign * qi)
+            Rz = np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+            T = T @ j.origin @ Rz
+            out.append(T)
+        return out
+
+    def fMe(self, q: Array) -> Array:
+        return self.frames(q)[-1] @ self.tool
+
+    def fJe(self, q: Array) -> Array:
+        """Geometric Jacobian of the end effector in the base frame (6, n)."""
+        fr = self.frames(q)
+        p_e = (fr[-1] @ self.tool)[:3, 3]
+        J = np.zeros((6, self.n))
+        for i, j in enumerate(self.joints):
+            z = fr[i + 1][:3, 2] * j.axis_sign  # joint i turns about its child frame's z
+            J[:3, i] = np.cross(z, p_e - fr[i + 1][:3, 3])
+            J[3:, i] = z
+        return J
+
+    def eJe(self, q: Array) -> Array:
+        """Jacobian in the end-effector frame, (22); on Python floats like :meth:`DHChain.eJe`."""
+        b = self.base
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(v) for v in b[:3, :3].reshape(-1))
+        px, py, pz = float(b[0, 3]), float(b[1, 3]), float(b[2, 3])
+        cols: list[tuple[float, ...]] = []
+        for (o, t), j, qi in zip(self._origins, self.joints, q, strict=True):  # type: ignore[attr-defined]
+            # p <- p + R t; R <- R O (the joint's frame), then R <- R Rz(s q).
+            px, py, pz = (
+                px + r00 * t[0] + r01 * t[1] + r02 * t[2],
+                py + r10 * t[0] + r11 * t[1] + r12 * t[2],
+                pz + r20 * t[0] + r21 * t[1] + r22 * t[2],
+            )
+            o00, o01, o02, o10, o11, o12, o20, o21, o22 = o
+            r00, r01, r02 = (
+                r00 * o00 + r01 * o10 + r02 * o20,
+                r00 * o01 + r01 * o11 + r02 * o21,
+                r00 * o02 + r01 * o12 + r02 * o22,
+            )
+            r10, r11, r12 = (
+                r10 * o00 + r11 * o10 + r12 * o20,
+                r10 * o01 + r11 * o11 + r12 * o21,
+                r10 * o02 + r11 * o12 + r12 * o22,
+            )
+            r20, r21, r22 = (
+                r20 * o00 + r21 * o10 + r22 * o20,
+                r20 * o01 + r21 * o11 + r22 * o21,
+                r20 * o02 + r21 * o12 + r22 * o22,
+            )
+            sg = j.axis_sign
+            cols.append((r02 * sg, r12 * sg, r22 * sg, px, py, pz))  # z is unchanged by Rz
+            th = sg * float(qi)
+            c, s = math.cos(th), math.sin(th)
+            r00, r01 = r00 * c + r01 * s, -r00 * s + r01 * c
+            r10, r11 = r10 * c + r11 * s, -r10 * s + r11 * c
+            r20, r21 = r20 * c + r21 * s, -r20 * s + r21 * c
+        R = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]])
+        Re = R @ self.tool[:3, :3]
+        pe = np.array([px, py, pz]) + R @ self.tool[:3, 3]
+        ex, ey, ez = float(pe[0]), float(pe[1]), float(pe[2])
+        fJ = np.array(
+            [
+                (
+                    zy * (ez - qz) - zz * (ey - qy),
+                    zz * (ex - qx) - zx * (ez - qz),
+                    zx * (ey - qy) - zy * (ex - qx),
+                    zx,
+                    zy,
+                    zz,
+                )
+                for zx, zy, zz, qx, qy, qz in cols
+            ]
+        )
+        J = np.empty((6, self.n))
+        J[:3] = Re.T @ fJ[:, :3].T
+        J[3:] = Re.T @ fJ[:, 3:].T
+        return J
+
+
+#: What a kinematic model's chain offers (both chain kinds above).
+KinematicChain = DHChain | URDFChain

@@ -12,10 +12,10 @@ import zlib
 
 import numpy as np
 import pytest
+from drivers.models.viper850 import CHAIN as VIPER_CHAIN
+from drivers.models.viper850 import EMC as VIPER_EMC
+from drivers.models.viper850 import Q0 as VIPER_Q0
 
-from drivers.viper850 import CHAIN as VIPER_CHAIN
-from drivers.viper850 import EMC as VIPER_EMC
-from drivers.viper850 import Q0 as VIPER_Q0
 from spjctl import fastpath, laws
 from spjctl.config import ControllerConfig, load_config
 from spjctl.controller import SIGMA_FULL, SIGMA_RFM, Controller
@@ -29,7 +29,7 @@ CDMO = translation(0.0, 0.0, 1.0)
 S_STAR, Z_STAR = project(CDMO, P_O)
 
 try:
-    from drivers import jaco2
+    from drivers.models import jaco2
 
     ARMS = {"viper850": (VIPER_CHAIN, VIPER_EMC, VIPER_Q0, 5), "jaco2": (jaco2.CHAIN, jaco2.EMC, None, 6)}
 except ImportError:  # pragma: no cover - the Jaco-2 model lands separately

@@ -20,7 +20,7 @@ from spjctl.driver import make_driver
 from spjctl.geometry import inv_h, rotation_angle
 from spjctl.loop import run_loop, settle_threshold
 
-PX, PY, U0, V0 = 868.0, 869.0, 320.0, 240.0  # Viper850 camera at 640x480 (drivers/viper850.py)
+PX, PY, U0, V0 = 868.0, 869.0, 320.0, 240.0  # Viper850 camera at 640x480 (drivers/models/viper850.py)
 H = 0.045  # target half size, desired depth 1 m: s* = (+-0.045, +-0.045)
 
 

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from drivers import jaco2
+from drivers.models import jaco2
 from drivers.sim import PyBulletArm
-from drivers.urdf_gen import URDF_DIR
+from drivers.urdf_gen import URDF_DIR, urdf_text
 from spjctl import laws
 from spjctl.config import load_config
 from spjctl.controller import Controller
@@ -35,7 +35,7 @@ def random_q(rng: np.random.Generator) -> np.ndarray:
 
 
 def test_committed_urdf_is_the_generated_one() -> None:
-    assert (URDF_DIR / "jaco2.urdf").read_text() == jaco2.urdf_text()
+    assert (URDF_DIR / "jaco2.urdf").read_text() == urdf_text(jaco2.MODEL)
 
 
 def test_urdf_forward_kinematics_match_the_model_over_100_configurations() -> None:

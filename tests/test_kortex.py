@@ -11,10 +11,10 @@ import pytest
 from cli_helpers import one_line, spjctl
 from kortex_helpers import DEG, assert_stopped_once, fake_cfg, journal, run_fake, wire_deg
 
-from drivers import jaco2
 from drivers.kortex.adapter import KortexArm, map_server_error, to_wire_deg, unwrap_start
 from drivers.kortex.fake import KServerException, make_kortex_fake
 from drivers.kortex.transport import KortexApi, load_kortex_api
+from drivers.models import jaco2
 from spjctl.config import ConfigError, load_config
 from spjctl.record import T_CMD
 

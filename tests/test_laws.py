@@ -68,7 +68,7 @@ def test_pinv_drops_small_singular_values_and_reports_kept_condition() -> None:
 
 
 def _viper_q0():
-    from drivers.viper850 import CHAIN, EMC, Q0
+    from drivers.models.viper850 import CHAIN, EMC, Q0
 
     return CHAIN.eJe(Q0), twist_transform(inv_h(EMC))
 
@@ -158,7 +158,7 @@ def test_mjp_is_mean_of_pseudo_inverses() -> None:
 
 
 def _controller(**kw) -> Controller:
-    from drivers.viper850 import EMC
+    from drivers.models.viper850 import EMC
 
     return Controller(ControllerConfig(**kw), S_STAR, Z_STAR, CDMO, EMC, 6, 5)
 

@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers import jaco2
 from drivers.apriltag import TagDetector
 from drivers.cameras import Intrinsics
+from drivers.models import jaco2
 from drivers.rendered_camera import (
     TAG_CELLS,
     RenderedCamera,

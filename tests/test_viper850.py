@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers import viper850
+from drivers.models import viper850
 from drivers.sim import PyBulletArm
-from drivers.urdf_gen import URDF_DIR
+from drivers.urdf_gen import URDF_DIR, urdf_text
 from spjctl.geometry import inv_h, twist_transform
 
 
@@ -17,7 +17,7 @@ def random_configs(n: int, seed: int = 0) -> np.ndarray:
 
 
 def test_committed_urdf_is_the_generated_one() -> None:
-    assert (URDF_DIR / "viper850.urdf").read_text() == viper850.urdf_text()
+    assert (URDF_DIR / "viper850.urdf").read_text() == urdf_text(viper850.MODEL)
 
 
 def test_urdf_forward_kinematics_equals_dh_model() -> None:

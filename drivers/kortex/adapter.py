@@ -22,7 +22,7 @@ runs the same on both.
   unwrapped continuously into radians: the first reading takes the 2 pi
   branch inside the joint's limits nearest the model's start pose, later ones
   add the wrapped difference (valid below 180 deg per period).
-* Model: the Jaco-2 7-DoF of :mod:`drivers.jaco2` (its q is taken to be the
+* Model: the Jaco-2 7-DoF of :mod:`drivers.models.jaco2` (its q is taken to be the
   actuator angle the arm reports, as in Kinova's DH table);
   ``GetActuatorCount()`` must equal its joint count.
 * Failures: ``KServerException`` sub-codes become named stops
@@ -231,7 +231,7 @@ class KortexDriver:
     def __init__(
         self, cfg: RunConfig, api: KortexApi, clock: Clock, camera_kind: str, fake: Any = None
     ) -> None:
-        from drivers import jaco2
+        from drivers.models import jaco2
 
         self.model = jaco2
         self.clock = clock  # the supervisor paces the loop on it (the arm runs in its time)

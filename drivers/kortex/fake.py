@@ -580,7 +580,7 @@ def make_api(network: FakeNetwork) -> KortexApi:
 
 # -- entry point ``kortex-fake`` ------------------------------------------------------
 def make_fake_arm(cfg: RunConfig, clock: Clock) -> FakeKortexArm:
-    from drivers import jaco2
+    from drivers.models import jaco2
 
     f = cfg.robot.fake
     q0 = np.asarray(cfg.robot.q0, dtype=np.float64) if cfg.robot.q0 is not None else jaco2.Q0

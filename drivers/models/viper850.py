@@ -1,9 +1,11 @@
-"""Adept Viper850 (6-DoF): kinematic model (SPEC section 3) and the PyBullet driver.
+"""Adept Viper850 (6-DoF), the paper's simulated arm: ViSP's vpViper850 (SPEC section 3).
 
-The model is ViSP's vpViper850: standard DH, the end-effector frame e 0.1816 m
-past joint 6 (SPEC's DH table; eJe and eMc refer to it), the mechanical flange
-0.08 m past joint 6 (at q = 0 it sits at (0.35, 0, 0.82) m as SPEC states), the
-simulator's hand-eye eMc and intrinsics, 0.7 rad/s joint-velocity saturation.
+Standard DH, the end-effector frame e 0.1816 m past joint 6 (SPEC's DH table;
+eJe and eMc refer to it), the mechanical flange 0.08 m past joint 6 (at q = 0
+it sits at (0.35, 0, 0.82) m as SPEC states), the simulator's hand-eye eMc
+and intrinsics, 0.7 rad/s joint-velocity saturation (ViSP's default). Two
+joint-limit tables: the arm's ("hardware") and vpSimulatorViper850's
+("simulator").
 """
 
 from __future__ import annotations
@@ -12,8 +14,7 @@ import math
 
 import numpy as np
 
-from drivers.urdf_gen import URDF_DIR, dh_to_urdf
-from spjctl.config import RunConfig
+from drivers.models.robot import RobotModel
 from spjctl.geometry import homogeneous, rxyz, translation
 from spjctl.kinematics import DHChain, DHRow
 
@@ -55,30 +56,22 @@ INTRINSICS_640 = (868.0, 869.0, 320.0, 240.0)  # px, py, u0, v0
 ROLL_JOINT = 5
 
 
-def joint_limits(which: str) -> tuple[np.ndarray, np.ndarray]:
-    lo, hi = HARDWARE_LIMITS_DEG if which == "hardware" else SIMULATOR_LIMITS_DEG
-    return np.radians(lo), np.radians(hi)
+def joint_limits(which: str = "hardware") -> tuple[np.ndarray, np.ndarray]:
+    return MODEL.limits(which)
 
 
-def urdf_text() -> str:
-    lo, hi = joint_limits("hardware")
-    return dh_to_urdf(NAME, CHAIN, lo, hi, np.full(6, SPEED_LIMIT), EMC, flange=FLANGE)
-
-
-def make_sim(cfg: RunConfig):  # -> SimDriver
-    from drivers.sim import ArmModel, SimDriver
-
-    lo, hi = joint_limits(cfg.robot.joint_limits)
-    model = ArmModel(
-        name="viper850-sim",
-        urdf=URDF_DIR / "viper850.urdf",
-        chain=CHAIN,
-        eMc=EMC,
-        q_min=lo,
-        q_max=hi,
-        qdot_max=np.full(6, SPEED_LIMIT),
-        q0=Q0,
-        roll_joint=ROLL_JOINT,
-        intrinsics_640=INTRINSICS_640,
-    )
-    return SimDriver(cfg, model)
+MODEL = RobotModel(
+    name=NAME,
+    chain=CHAIN,
+    eMc=EMC,
+    joint_limits={
+        "hardware": (np.radians(HARDWARE_LIMITS_DEG[0]), np.radians(HARDWARE_LIMITS_DEG[1])),
+        "simulator": (np.radians(SIMULATOR_LIMITS_DEG[0]), np.radians(SIMULATOR_LIMITS_DEG[1])),
+    },
+    qdot_max=np.full(6, SPEED_LIMIT),
+    q0=Q0,
+    roll_joint=ROLL_JOINT,
+    intrinsics_640=INTRINSICS_640,
+    source="ViSP vpViper850 / vpSimulatorViper850 (SPEC section 3)",
+    flange=FLANGE,
+)

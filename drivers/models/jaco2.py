@@ -10,7 +10,7 @@ part Jacobian's alpha = 1 on joint 7 (paper section IV-G) turns the camera
 the way joint 7 does. (With e = g, joint 7 turns about -z_e, alpha = +1 has
 the wrong sign and roll-first mode holds the camera at 180 deg: measured.)
 The URDF that PyBullet loads, ``drivers/urdf/jaco2.urdf``, is generated from
-this chain (``python -m drivers.urdf_gen``; primitive shapes, no Kinova
+this model (``python -m drivers.urdf_gen``; primitive shapes, no Kinova
 meshes), and the tests check its forward kinematics against :data:`CHAIN`.
 
 Joint angles q are the DH table's. Kinova's ROS URDF (its joint origins are
@@ -41,8 +41,7 @@ import math
 
 import numpy as np
 
-from drivers.urdf_gen import URDF_DIR, dh_to_urdf
-from spjctl.config import RunConfig
+from drivers.models.robot import RobotModel
 from spjctl.geometry import homogeneous, rot_x, translation
 from spjctl.kinematics import DHChain, DHRow
 
@@ -101,29 +100,18 @@ def from_ros_angles(q_ros: np.ndarray) -> np.ndarray:
 
 
 def joint_limits() -> tuple[np.ndarray, np.ndarray]:
-    lo, hi = LIMITS_DEG
-    return np.radians(lo), np.radians(hi)
+    return MODEL.limits("hardware")
 
 
-def urdf_text() -> str:
-    lo, hi = joint_limits()
-    return dh_to_urdf(NAME, CHAIN, lo, hi, SPEED_LIMIT, EMC, radius=0.035)
-
-
-def make_sim(cfg: RunConfig):  # -> SimDriver
-    from drivers.sim import ArmModel, SimDriver
-
-    lo, hi = joint_limits()
-    model = ArmModel(
-        name="jaco2-sim",
-        urdf=URDF_DIR / "jaco2.urdf",
-        chain=CHAIN,
-        eMc=EMC,
-        q_min=lo,
-        q_max=hi,
-        qdot_max=SPEED_LIMIT.copy(),
-        q0=Q0.copy(),
-        roll_joint=ROLL_JOINT,
-        intrinsics_640=INTRINSICS_640,
-    )
-    return SimDriver(cfg, model)
+MODEL = RobotModel(
+    name=NAME,
+    chain=CHAIN,
+    eMc=EMC,
+    joint_limits={"hardware": (np.radians(LIMITS_DEG[0]), np.radians(LIMITS_DEG[1]))},
+    qdot_max=SPEED_LIMIT,
+    q0=Q0,
+    roll_joint=ROLL_JOINT,
+    intrinsics_640=INTRINSICS_640,
+    source="Kinova j2s7s300 classic DH, limits and speeds (SPEC section 3); camera: the paper's section IV-G",
+    link_radius=0.035,
+)
