@@ -12,10 +12,10 @@ import zlib
 
 import numpy as np
 import pytest
+
 from drivers.models.viper850 import CHAIN as VIPER_CHAIN
 from drivers.models.viper850 import EMC as VIPER_EMC
 from drivers.models.viper850 import Q0 as VIPER_Q0
-
 from spjctl import fastpath, laws
 from spjctl.config import ControllerConfig, load_config
 from spjctl.controller import SIGMA_FULL, SIGMA_RFM, Controller
