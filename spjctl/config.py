@@ -114,6 +114,8 @@ class KortexFakeConfig(_Model):
     fault_at_s: float | None = Field(None, ge=0)
     estop_at_s: float | None = Field(None, ge=0)
     drop_at_s: float | None = Field(None, ge=0)
+    #: From silence_at_s on, nothing answers: calls time out, the session callback fires.
+    silence_at_s: float | None = Field(None, ge=0)
     #: From delay_at_s on, one call takes delay_s longer (a stall on the robot side).
     delay_at_s: float | None = Field(None, ge=0)
     delay_s: float = Field(0.0, ge=0)

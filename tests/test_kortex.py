@@ -5,20 +5,22 @@ from __future__ import annotations
 import math
 import socket
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from cli_helpers import one_line, spjctl
 from kortex_helpers import DEG, assert_stopped_once, fake_cfg, journal, run_fake, wire_deg
 
-from drivers.kortex.adapter import KortexArm, map_server_error, to_wire_deg, unwrap_start
+from drivers.kortex.adapter import KortexArm, KortexFailure, map_server_error, to_wire_deg, unwrap_start
 from drivers.kortex.fake import KServerException, make_kortex_fake
-from drivers.kortex.transport import KortexApi, load_kortex_api
-from drivers.models import jaco2
+from drivers.kortex.transport import KortexApi, load_kortex_api, sub_code_name
+from drivers.models import get_model, jaco2
 from spjctl.config import ConfigError, load_config
 from spjctl.record import T_CMD
 
 ROOT = Path(__file__).parent.parent
+GEN3 = get_model("gen3")
 
 
 
@@ -35,6 +37,44 @@ def test_wire_values_are_deg_s_float32_never_above_the_limit() -> None:
     assert np.all(np.abs(w.astype(np.float64)) <= np.abs(np.degrees(np.column_stack([q, q]).ravel())))
 
 
+def test_wire_clip_is_right_even_when_validation_was_bypassed() -> None:
+    q = np.array([0.5, -0.5, 0.2, -0.2])
+    # A negative limit (lower bound above the upper): that joint does not move, the others clip.
+    w = to_wire_deg(q, np.array([-0.3, -0.3, 0.3, 0.1]))
+    assert w[0] == 0.0 and w[1] == 0.0  # today's clip gave -17.19 deg/s on both
+    np.testing.assert_allclose(w[2:], [math.degrees(0.2), -math.degrees(0.1)], rtol=1e-6)
+    assert np.all(np.abs(w[2:].astype(np.float64)) <= np.degrees([0.2, 0.1]))
+    # NaN or Inf limits: no motion on that joint; zero limit: none either.
+    w = to_wire_deg(np.array([0.5, 0.5, 0.5]), np.array([np.nan, np.inf, 0.0]))
+    assert list(w) == [0.0, 0.0, 0.0]
+    # A non-finite command is refused, not clipped: nothing is sent.
+    for bad in (np.nan, np.inf, -np.inf):
+        with pytest.raises(KortexFailure) as e:
+            to_wire_deg(np.array([0.1, bad]), np.array([0.3, 0.3]))
+        assert e.value.reason == "nan" and "joint 2" in e.value.detail
+    with pytest.raises(KortexFailure):
+        to_wire_deg(np.zeros(3), np.ones(2))  # wrong length
+
+
+def test_driver_write_clips_to_the_arm_limit_even_with_a_corrupted_driver_limit(tmp_path: Path) -> None:
+    drv = make_kortex_fake(fake_cfg(tmp_path))
+    try:
+        drv.read()
+        drv.info.qdot_max[:] = -0.3  # as if config validation had been bypassed
+        drv.write(np.full(7, 0.2))
+        assert np.all(wire_deg(drv.fake.speed_commands[-1]) == 0.0)  # not -17.19 deg/s on every joint
+        drv.info.qdot_max[:] = 100.0  # above the arm's own limit: the model's limit still holds
+        drv.write(np.full(7, 5.0))
+        hw = np.degrees(drv.model.qdot_max)
+        assert np.all(np.abs(wire_deg(drv.fake.speed_commands[-1])) <= hw)
+        n = len(drv.fake.record)
+        with pytest.raises(KortexFailure):
+            drv.write(np.array([0.1, 0.1, np.nan, 0.1, 0.1, 0.1, 0.1]))
+        assert len(drv.fake.record) == n  # the NaN command never left the adapter
+    finally:
+        drv.close()
+
+
 def test_unwrap_start_picks_the_branch_inside_the_limits() -> None:
     lo, hi = jaco2.joint_limits()
     raw = np.radians([350.0, 200.0, 10.0, 40.0, 0.0, 100.0, 359.0])
@@ -45,8 +85,35 @@ def test_unwrap_start_picks_the_branch_inside_the_limits() -> None:
     assert np.degrees(q) == pytest.approx([-10.0, 200.0, 10.0, 40.0, 0.0, 100.0, 359.0])
 
 
+def test_unwrap_start_picks_the_in_limits_angle_when_it_is_not_the_nearest() -> None:
+    lo, hi = GEN3.limits("hardware")  # joint 4: +-2.57 rad (+-147.25 deg)
+    home = np.radians([0.0, 15.0, 180.0, 230.0, 0.0, 55.0, 90.0])  # what the arm reports at Kinova's Home
+    # A start pose written as Kinova's Home degrees: 230 deg on joint 4 is the nearest branch but
+    # outside the limits; -130 deg (the same angle) is inside.
+    q = unwrap_start(home, home, lo, hi)
+    assert math.degrees(q[3]) == pytest.approx(-130.0)
+    assert np.degrees(q[[0, 1, 2, 4, 5, 6]]) == pytest.approx([0.0, 15.0, 180.0, 0.0, 55.0, 90.0])
+    # Joint 2 (+-2.24 rad) read as 350 deg with a reference of 170 deg: 350 is 180 deg away, -10 is
+    # 180 deg away too, but only -10 is inside.
+    raw = home.copy()
+    raw[1] = math.radians(350.0)
+    ref = home.copy()
+    ref[1] = math.radians(170.0)
+    assert math.degrees(unwrap_start(raw, ref, lo, hi)[1]) == pytest.approx(-10.0)
+    # The fake at Home: the driver's first q has joint 4 at -130 deg, inside the limits.
+    cfg = load_config(None, ["driver=kortex-fake"])
+    cfg.robot.q0 = [float(x) for x in home]  # past validation: the fake's arm starts at Kinova's Home
+    drv = make_kortex_fake(cfg)
+    try:
+        q = drv.read().q
+        assert math.degrees(q[3]) == pytest.approx(-130.0, abs=1e-4)
+        assert np.all((q >= lo) & (q <= hi))
+    finally:
+        drv.close()
+
+
 def test_feedback_is_unwrapped_continuously_across_360(tmp_path: Path) -> None:
-    q0 = [float(x) for x in jaco2.Q0]
+    q0 = [float(x) for x in GEN3.q0]  # the fake is a Gen3 unless robot.model says otherwise
     q0[0] = math.radians(350.0)
     cfg = fake_cfg(tmp_path, f"robot.q0={q0}")
     drv = make_kortex_fake(cfg)
@@ -112,7 +179,7 @@ def test_cli_180_kortex_fake_converges_and_journal_stays_within_limits(tmp_path:
     assert "converged" in r.stdout and "loop timing" in r.stdout
     recs = journal(j)
     cmds = [x for x in recs if x["method"] == "SendJointSpeedsCommand"]
-    hw = np.degrees(jaco2.SPEED_LIMIT)
+    hw = np.degrees(GEN3.qdot_max)
     assert cmds and all(x["ok"] for x in cmds)
     assert all(np.all(np.abs(wire_deg(x)) <= hw) for x in cmds)
     assert [x["method"] for x in recs].count("Stop") == 1
@@ -132,11 +199,101 @@ def test_emergency_stop_stops_once(tmp_path: Path) -> None:
     assert_stopped_once(run, "emergency_stop")
 
 
-def test_method_timeout_stops_once(tmp_path: Path) -> None:
+def test_per_call_timeout_is_the_timeout_stop_not_connection_lost(tmp_path: Path) -> None:
+    # kortex_api: a call without an answer within timeout_ms raises concurrent.futures.TimeoutError
+    # from its future (the fake does the same); that is a timeout, and the arm is still reachable.
     run = run_fake(fake_cfg(tmp_path, "robot.fake.delay_at_s=1.0", "robot.fake.delay_s=5.0"))
-    assert run.result is not None and run.result.reason == "timeout"
-    assert "METHOD_TIMEOUT" in run.result.detail
+    assert run.result is not None and run.result.reason == "timeout", run.result.detail
+    assert "no answer within 80 ms" in run.result.detail and "TimeoutError" in run.result.detail
+    timed_out = [r for r in run.fake.record if r.get("timed_out")]
+    assert len(timed_out) == 1 and timed_out[0]["timeout_ms"] == 80  # loop.deadline_factor x loop.dt
     assert_stopped_once(run, "timeout")
+
+
+def test_server_method_timeout_131_is_also_timeout() -> None:
+    f = map_server_error(KServerException(3, 131, "x"), "RefreshFeedback")
+    assert f.reason == "timeout" and "METHOD_TIMEOUT" in f.detail
+
+
+def test_silent_arm_session_callback_stops_the_loop_with_a_named_reason(tmp_path: Path) -> None:
+    # The session's inactivity timeout (50 ms) is shorter than a call's (80 ms): the keep-alive
+    # thread's callback fires while the call waits, and the stop says so.
+    run = run_fake(fake_cfg(tmp_path, "robot.fake.silence_at_s=1.0", "robot.session_timeout_ms=50"))
+    assert run.result is not None and run.result.reason == "connection_lost", run.result.detail
+    assert "connection-timeout callback fired" in run.result.detail
+    assert "more than 50 ms (robot.session_timeout_ms)" in run.result.detail
+    ss = run.safety_stop
+    assert ss["stop_delivered"] is False and "TimeoutError" not in ss["reason"]
+    assert "connection-timeout callback" in ss["stop_error"]  # the Stop was tried, and why it failed is said
+    assert run.fake.stop_count == 0 and run.fake.v.any()  # nothing reached the arm: it still moves
+    assert run.log.complete
+
+
+def test_silent_arm_with_the_default_session_timeout_stops_on_timeout_and_says_the_session_is_gone(
+    tmp_path: Path,
+) -> None:
+    run = run_fake(fake_cfg(tmp_path, "robot.fake.silence_at_s=1.0"))
+    assert run.result is not None and run.result.reason == "timeout"  # 80 ms before the 1000 ms session timeout
+    ss = run.safety_stop
+    # Stop waits robot.connection_timeout_ms (2 s): meanwhile the session callback fires
+    assert ss["stop_delivered"] is False and "connection-timeout callback fired" in ss["stop_error"]
+
+
+def test_session_lost_between_calls_refuses_the_next_call(tmp_path: Path) -> None:
+    drv = make_kortex_fake(fake_cfg(tmp_path))
+    try:
+        assert drv.arm is not None
+        drv.arm._on_session_timeout()  # what kortex_api's keep-alive thread does
+        with pytest.raises(KortexFailure) as e:
+            drv.read()
+        assert e.value.reason == "connection_lost" and "not sent" in e.value.detail
+        n = len(drv.fake.record)
+        with pytest.raises(KortexFailure):
+            drv.write(np.full(7, 0.1))
+        assert len(drv.fake.record) == n  # nothing went out
+    finally:
+        drv.close()
+
+
+def test_stop_answered_with_sub_code_19_counts_as_delivered(tmp_path: Path) -> None:
+    drv = make_kortex_fake(fake_cfg(tmp_path))
+    try:
+        drv.read()
+        drv.write(np.zeros(7))  # a zero command: the arm is still
+        drv.stop()  # the arm answers ROBOT_NOT_MOVING: no exception
+        assert drv.fake.calls("Stop") == [
+            {"t": 0.0, "method": "Stop", "ok": False, "error": 19, "state": "ARMSTATE_SERVOING_READY"}
+        ]
+        assert drv.arm is not None and "ROBOT_NOT_MOVING (error 3, sub-code 19)" in drv.arm.notes[0]
+    finally:
+        drv.close()
+    # A fault brakes the arm; the supervisor's Stop gets 19 and the log says delivered.
+    run = run_fake(fake_cfg(tmp_path, "robot.fake.fault_at_s=1.0"))
+    assert run.fake.calls("Stop")[0]["error"] == 19
+    assert_stopped_once(run, "robot_fault")
+
+
+def test_every_sub_code_is_named_130_says_another_client_holds_control() -> None:
+    from drivers.kortex import fake as kf
+
+    for errors_pb2 in (kf.Errors_pb2, None):  # the wheel's enum, or the table without it
+        f = map_server_error(KServerException(3, 130, "x"), "SendJointSpeedsCommand", errors_pb2)
+        assert f.reason == "robot_error" and f.sub_code == 130
+        assert "SESSION_NOT_IN_CONTROL (error 3, sub-code 130)" in f.detail
+        assert "another client holds control" in f.detail
+    assert sub_code_name(19) == "ROBOT_NOT_MOVING" and sub_code_name(65) == "CONTROL_JOINT_POSITION_LIMIT"
+    assert sub_code_name(999) == "UNKNOWN_SUB_ERROR_999"
+    # A code the wheel does not know (a newer firmware): the table's name, else a number.
+    assert sub_code_name(130, SimpleNamespace(SubErrorCodes=kf._Enum("SubErrorCodes", {}))) == "SESSION_NOT_IN_CONTROL"
+
+
+def test_another_client_in_control_stops_the_run_naming_it(tmp_path: Path) -> None:
+    cfg = fake_cfg(tmp_path)
+    drv = make_kortex_fake(cfg)
+    drv.fake.seize_control_at(1.0)
+    run = run_fake(cfg, drv)
+    assert run.result is not None and run.result.reason == "robot_error"
+    assert "SESSION_NOT_IN_CONTROL" in run.result.detail and "another client holds control" in run.result.detail
 
 
 def test_dropped_connection_is_reported_not_hidden(tmp_path: Path) -> None:

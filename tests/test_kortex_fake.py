@@ -126,11 +126,16 @@ def test_fault_and_estop_brake_and_refuse_commands() -> None:
         with pytest.raises(kf.KServerException) as e:
             base.SendJointSpeedsCommand(speeds(api, [0.0, 10.0, 0.0]))
         assert e.value.get_error_sub_code() == sub
-        base.Stop()  # accepted in fault / e-stop
-        assert arm.stop_count == 1
+        assert cyc.RefreshFeedback().base.active_state == kf.Common_pb2.ARMSTATE_IN_FAULT == 4
+        with pytest.raises(kf.KServerException) as e:  # braked already: "not moving"
+            base.Stop()
+        assert e.value.get_error_sub_code() == kf.ROBOT_NOT_MOVING == 19
+        assert arm.stop_count == 1 and arm.calls("Stop")[0]["error"] == 19
 
 
-def test_stall_and_method_timeout_131() -> None:
+def test_stall_beyond_timeout_ms_raises_the_futures_timeout_error() -> None:
+    from concurrent.futures import TimeoutError as FutureTimeout
+
     clock = SimClock()
     arm = make_arm(clock)
     api, _, cyc = connect(arm, clock)
@@ -140,10 +145,11 @@ def test_stall_and_method_timeout_131() -> None:
     cyc.RefreshFeedback(options=opts)  # slow but in time
     assert clock.now() == pytest.approx(0.05)
     arm.stall_next_call(5.0)
-    with pytest.raises(kf.KServerException) as e:
+    with pytest.raises(FutureTimeout):  # the stub's future.result(timeout), not a KServerException
         cyc.RefreshFeedback(options=opts)
-    assert e.value.get_error_sub_code() == 131
     assert clock.now() == pytest.approx(0.15)  # gave up after timeout_ms
+    assert arm.record[-1] == {"t": pytest.approx(0.15), "method": "RefreshFeedback", "ok": False,
+                              "timed_out": True, "timeout_ms": 100}
 
 
 def test_dropped_connection_keeps_moving_and_reaches_nothing() -> None:
@@ -152,7 +158,7 @@ def test_dropped_connection_keeps_moving_and_reaches_nothing() -> None:
     api, base, _ = connect(arm, clock)
     base.SendJointSpeedsCommand(speeds(api, [0.0, 10.0, 0.0]))
     clock.sleep(2.0)
-    with pytest.raises(kf.KClientException):
+    with pytest.raises(ConnectionResetError):  # the socket's error, re-raised by RouterClient.send
         base.Stop()
     assert arm.stop_count == 0 and arm.v[1] == 10.0  # the pessimistic case the adapter must report
     assert arm.positions_deg()[1] == pytest.approx(200.0, abs=1e-4)
@@ -178,6 +184,77 @@ def test_journal_records_every_call(tmp_path) -> None:
     api, base, _ = connect(arm, clock)
     base.SendJointSpeedsCommand(speeds(api, [1.0, 2.0, 3.0]))
     base.Stop()
+    with pytest.raises(kf.KServerException):
+        base.Stop()  # 19: not moving any more; recorded too
     lines = [json.loads(x) for x in j.read_text().splitlines()]
-    assert [x["method"] for x in lines] == ["CreateSession", "SendJointSpeedsCommand", "Stop"]
+    assert [x["method"] for x in lines] == ["CreateSession", "SendJointSpeedsCommand", "Stop", "Stop"]
     assert lines[1]["speeds_deg"] == [[0, 1.0], [1, 2.0], [2, 3.0]]
+    assert lines[2]["ok"] is True and lines[2]["state"] == "ARMSTATE_SERVOING_READY"
+    assert lines[3]["ok"] is False and lines[3]["error"] == 19
+
+
+def test_arm_state_is_the_common_pb2_enum() -> None:
+    clock = SimClock()
+    arm = make_arm(clock)
+    api, base, cyc = connect(arm, clock)
+    st = cyc.RefreshFeedback().base.active_state
+    assert st == kf.Common_pb2.ARMSTATE_SERVOING_READY == 7 and kf.ArmState.Name(st) == "ARMSTATE_SERVOING_READY"
+    assert kf.ArmState.Value("ARMSTATE_IN_FAULT") == 4
+    with pytest.raises(ValueError):  # as protobuf's EnumTypeWrapper
+        kf.ArmState.Name(42)
+    arm.estop()
+    assert cyc.RefreshFeedback().base.active_state == kf.ARMSTATE_IN_FAULT
+    base.ClearFaults()  # an e-stop is not cleared by ClearFaults
+    with pytest.raises(kf.KServerException) as e:
+        base.SendJointSpeedsCommand(speeds(api, [0.0, 1.0, 0.0]))
+    assert e.value.get_error_sub_code() == 25
+
+
+def test_close_session_without_a_session_is_harmless() -> None:
+    clock = SimClock()
+    arm = make_arm(clock)
+    net = kf.FakeNetwork(clock)
+    net.add(IP, arm)
+    api = kf.make_api(net)
+    transport = api.TCPTransport()
+    router = api.RouterClient(transport, lambda e: None)
+    api.SessionManager(router).CloseSession()  # never connected, no session: nothing raised
+    transport.connect(IP, 10000)
+    sm = api.SessionManager(router)
+    sm.CloseSession()  # connected, no session: the arm answers INVALID_SESSION, the manager swallows it
+    assert arm.calls("CloseSession") == [{"t": 0.0, "method": "CloseSession", "ok": False, "error": 12}]
+    router.SetActivationStatus(False)
+    sm.CloseSession()  # a deactivated router: still nothing raised
+
+
+def test_session_callback_fires_after_the_inactivity_timeout_without_answers() -> None:
+    from concurrent.futures import TimeoutError as FutureTimeout
+
+    clock = SimClock()
+    arm = make_arm(clock, silence_at_s=1.0)
+    net = kf.FakeNetwork(clock)
+    net.add(IP, arm)
+    api = kf.make_api(net)
+    transport = api.TCPTransport()
+    router = api.RouterClient(transport, lambda e: None)
+    transport.connect(IP, 10000)
+    fired: list[float] = []
+    sm = api.SessionManager(router, lambda: fired.append(clock.now()))
+    info = api.Session_pb2.CreateSessionInfo()
+    info.username, info.password = "admin", "admin"
+    info.session_inactivity_timeout, info.connection_inactivity_timeout = 300, 2000
+    sm.CreateSession(info)
+    cyc = api.BaseCyclicClient(router)
+    for _ in range(9):  # answered every 0.1 s up to 0.9 s: the session is alive
+        clock.sleep(0.1)
+        cyc.RefreshFeedback()
+    assert fired == []
+    opts = api.RouterClientSendOptions()
+    opts.timeout_ms = 1000
+    clock.sleep(0.2)
+    with pytest.raises(FutureTimeout):  # silent since 1.0 s: waits 1 s for nothing
+        cyc.RefreshFeedback(options=opts)
+    # last answer at 0.9 s: the callback fires 0.3 s later, and every 0.3 s after that, while the
+    # call waits (1.1 -> 2.1 s; the one due at 2.1 s is not yet overdue when the wait ends)
+    assert fired == pytest.approx([1.2, 1.5, 1.8], abs=1e-6)
+    assert clock.now() == pytest.approx(2.1, abs=1e-6)

@@ -22,18 +22,35 @@ runs the same on both.
   unwrapped continuously into radians: the first reading takes the 2 pi
   branch inside the joint's limits nearest the model's start pose, later ones
   add the wrapped difference (valid below 180 deg per period).
-* Model: the Jaco-2 7-DoF of :mod:`drivers.models.jaco2` (its q is taken to be the
-  actuator angle the arm reports, as in Kinova's DH table);
-  ``GetActuatorCount()`` must equal its joint count.
+* Model: injected (:func:`kortex_model`: ``robot.model`` of :mod:`drivers.models`,
+  a Gen3 by default);
+  ``GetActuatorCount()`` must equal its joint count. q is the actuator angle
+  the arm reports.
+* Session: ``SessionManager(router, callback)``: kortex_api's keep-alive thread
+  calls it when nothing came back for ``robot.session_timeout_ms``; that thread
+  also keeps the session alive while the process lives, so the arm's own
+  inactivity timeout never fires and the callback is how a dropped link is
+  noticed: the next call (or the one waiting) stops with ``connection_lost``
+  naming it. ``CloseSession`` only for a session that was opened.
 * Failures: ``KServerException`` sub-codes become named stops
   (:class:`KortexFailure`, a :class:`spjctl.safety.SafetyStop`): 22
   ROBOT_IN_FAULT -> ``robot_fault``, 25 ROBOT_IN_EMERGENCY_STOP ->
   ``emergency_stop``, 60 CONTROL_LARGE_SPEED -> ``speed_rejected``, 75
   WRONG_SERVOING_MODE -> ``wrong_servoing_mode``, 131 METHOD_TIMEOUT ->
   ``timeout``, 57 CONTROL_ACTUATOR_COUNT_MISMATCH -> ``actuator_count_mismatch``;
-  anything else from the server -> ``robot_error``; a client-side failure
-  (transport) -> ``connection_lost``. Per-period calls carry
-  ``timeout_ms`` = the loop deadline.
+  anything else -> ``robot_error``; every detail names the sub-code
+  (``Errors_pb2.SubErrorCodes`` when the wheel is there, a table otherwise) and
+  says what it means where the name does not (130 SESSION_NOT_IN_CONTROL:
+  another client holds control). A call whose future times out
+  (``concurrent.futures.TimeoutError``) -> ``timeout``; any other client-side
+  failure (socket, transport) -> ``connection_lost``. ``Stop()`` answered with
+  19 ROBOT_NOT_MOVING counts as delivered. Per-period calls carry
+  ``timeout_ms`` = the loop deadline; Stop and the session calls the
+  connection timeout.
+* Last line of defence (:func:`to_wire_deg`): a non-finite command is refused
+  (``nan``, nothing sent); each value is clipped to min(configured, the
+  model's) limit, a limit that is NaN or not positive letting its joint not
+  move.
 * Camera: ``kortex`` uses the OpenCV camera (:mod:`drivers.opencv_camera`)
   unless ``camera.kind`` is set explicitly (``analytic`` then servos on a
   virtual target: a bring-up mode); ``kortex-fake`` uses the analytic camera
@@ -47,12 +64,15 @@ enforced, 5 deg position margins by default).
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
+from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any
 
 import numpy as np
 
-from drivers.kortex.transport import KortexApi, load_kortex_api
+from drivers.kortex.transport import KortexApi, load_kortex_api, sub_code_name
+from drivers.models import RobotModel, get_model
 from spjctl.config import ConfigError, RunConfig
 from spjctl.driver import DriverInfo, Observation
 from spjctl.geometry import inv_h
@@ -62,15 +82,26 @@ from spjctl.target import Target
 
 Array = np.ndarray
 
-#: Kortex SubErrorCodes -> (named stop reason, Kortex name).
-SUB_CODES: dict[int, tuple[str, str]] = {
-    22: ("robot_fault", "ROBOT_IN_FAULT"),
-    25: ("emergency_stop", "ROBOT_IN_EMERGENCY_STOP"),
-    57: ("actuator_count_mismatch", "CONTROL_ACTUATOR_COUNT_MISMATCH"),
-    60: ("speed_rejected", "CONTROL_LARGE_SPEED"),
-    75: ("wrong_servoing_mode", "WRONG_SERVOING_MODE"),
-    131: ("timeout", "METHOD_TIMEOUT"),
+#: Sub-codes that end a run with their own named reason; any other server error is ``robot_error``.
+FAILURE_REASONS: dict[int, str] = {
+    22: "robot_fault",  # ROBOT_IN_FAULT
+    25: "emergency_stop",  # ROBOT_IN_EMERGENCY_STOP
+    57: "actuator_count_mismatch",  # CONTROL_ACTUATOR_COUNT_MISMATCH
+    60: "speed_rejected",  # CONTROL_LARGE_SPEED
+    75: "wrong_servoing_mode",  # WRONG_SERVOING_MODE
+    131: "timeout",  # METHOD_TIMEOUT (the server's own method timeout)
 }
+#: What a sub-code means for the person at the arm, where the name alone does not say it.
+SUB_CODE_HINTS: dict[int, str] = {
+    12: "the arm does not know this session (it expired or the arm restarted)",
+    19: "the arm was not moving",
+    21: "the arm has not finished starting up",
+    54: "this user may not call that method",
+    130: "another client holds control of the arm (the Web App or another program in single-level "
+    "servoing): release control there and start again",
+}
+#: Errors_pb2.ROBOT_NOT_MOVING: Stop() refused because the arm is already still.
+ROBOT_NOT_MOVING = 19
 
 
 class KortexFailure(SafetyStop):
@@ -82,15 +113,33 @@ class KortexFailure(SafetyStop):
         self.sub_code = sub_code
 
 
-def map_server_error(exc: Any, method: str) -> KortexFailure:
+def map_server_error(exc: Any, method: str, errors_pb2: Any = None) -> KortexFailure:
+    """A ``KServerException`` as a named stop: the sub-code's name, number and meaning."""
     code, sub = int(exc.get_error_code()), int(exc.get_error_sub_code())
-    reason, name = SUB_CODES.get(sub, ("robot_error", "sub-code"))
-    return KortexFailure(reason, f"{method}: {name} (error {code}, sub-code {sub})", code, sub)
+    reason = FAILURE_REASONS.get(sub, "robot_error")
+    detail = f"{method}: {sub_code_name(sub, errors_pb2)} (error {code}, sub-code {sub})"
+    hint = SUB_CODE_HINTS.get(sub)
+    return KortexFailure(reason, f"{detail}: {hint}" if hint else detail, code, sub)
 
 
 def to_wire_deg(qdot: Array, limit: Array) -> Array:
-    """rad/s -> deg/s as float32, clipped to ``limit`` (rad/s), rounded toward zero."""
-    deg = np.degrees(np.clip(np.asarray(qdot, dtype=np.float64), -limit, limit))
+    """rad/s -> deg/s as float32, clipped to ``limit`` (rad/s), rounded toward zero.
+
+    The adapter's last line of defence, correct even if config validation were
+    bypassed: a non-finite command is refused (``nan`` stop, nothing sent); a
+    limit that is NaN, zero or negative lets its joint not move at all (a
+    negative limit would make the clip's lower bound exceed its upper one).
+    """
+    q = np.asarray(qdot, dtype=np.float64)
+    lim = np.asarray(limit, dtype=np.float64)
+    if q.shape != lim.shape:
+        raise KortexFailure("nan", f"SendJointSpeedsCommand: {q.size} joint speeds for {lim.size} joints: not sent")
+    bad = np.flatnonzero(~np.isfinite(q))
+    if bad.size:
+        j = int(bad[0])
+        raise KortexFailure("nan", f"SendJointSpeedsCommand: joint {j + 1} speed is {q[j]}: refused, nothing sent")
+    lim = np.where(np.isfinite(lim) & (lim > 0.0), lim, 0.0)
+    deg = np.degrees(np.minimum(np.maximum(q, -lim), lim))
     f = deg.astype(np.float32)
     over = np.abs(f.astype(np.float64)) > np.abs(deg)
     f[over] = np.nextafter(f[over], np.float32(0.0))
@@ -121,7 +170,11 @@ class KortexArm:
         self.where = f"{rc.ip}:{rc.port}"
         self.n = n_model
         self.errors: list[str] = []
+        self.notes: list[str] = []  # things that went as planned in an unusual way (Stop on a still arm)
         self.moving = False
+        self.session_timeout_ms = rc.session_timeout_ms
+        # Set by kortex_api's session keep-alive thread (the connection-timeout callback).
+        self.session_lost = threading.Event()
         # Per-period calls must not outlast the loop deadline; stop/close get the connection timeout.
         self.opts = api.RouterClientSendOptions()
         self.opts.timeout_ms = max(1, math.ceil(cfg.loop.deadline_factor * cfg.loop.dt * 1000.0))
@@ -145,8 +198,11 @@ class KortexArm:
             info.password = rc.password
             info.session_inactivity_timeout = rc.session_timeout_ms  # ms
             info.connection_inactivity_timeout = rc.connection_timeout_ms  # ms
-            session = api.SessionManager(self.router)
-            session.CreateSession(info)
+            # The keep-alive thread calls back when nothing came back from the arm for
+            # session_inactivity_timeout: the arm's own inactivity timeout never fires while that
+            # thread lives, so this callback is how a dropped session is noticed at all.
+            session = api.SessionManager(self.router, self._on_session_timeout)
+            session.CreateSession(info, options=self.slow_opts)
             self.session = session
             self.base = api.BaseClient(self.router)
             self.cyclic = api.BaseCyclicClient(self.router)
@@ -156,10 +212,16 @@ class KortexArm:
             count = int(self.base.GetActuatorCount(options=self.slow_opts).count)
         except api.KServerException as exc:
             self.close()
-            f = map_server_error(exc, "connect")
+            f = map_server_error(exc, "connect", api.Errors_pb2)
             if f.sub_code in (15, 16):
                 raise ConfigError(f"robot.username/robot.password: refused by the arm at {self.where}") from None
             raise ConfigError(f"robot.ip: the arm at {self.where} refused the session: {f.detail}") from None
+        except FutureTimeout:
+            self.close()
+            raise ConfigError(
+                f"robot.ip: the arm at {self.where} did not answer within {rc.connection_timeout_ms} ms "
+                f"(robot.connection_timeout_ms) while opening the session"
+            ) from None
         except Exception as exc:
             self.close()
             raise ConfigError(f"robot.ip: cannot open a Kortex session at {self.where}: {exc}") from None
@@ -174,16 +236,39 @@ class KortexArm:
     def _on_router_error(self, exc: Any) -> None:
         self.errors.append(str(exc))
 
-    def _call(self, method: str, fn: Callable[..., Any], *args: Any, **kw: Any) -> Any:
+    def _on_session_timeout(self) -> None:
+        """kortex_api's SessionManager: no answer from the arm for session_inactivity_timeout."""
+        self.session_lost.set()
+
+    def _session_detail(self) -> str:
+        return (
+            f"the session's connection-timeout callback fired: no answer from the arm for more than "
+            f"{self.session_timeout_ms} ms (robot.session_timeout_ms)"
+        )
+
+    def _call(self, method: str, fn: Callable[..., Any], *args: Any, opts: Any, check_session: bool = True) -> Any:
+        if check_session and self.session_lost.is_set():
+            raise KortexFailure("connection_lost", f"{method}: not sent: {self._session_detail()}")
         try:
-            return fn(*args, **kw)
+            return fn(*args, options=opts)
         except self.api.KServerException as exc:
-            raise map_server_error(exc, method) from None
+            raise map_server_error(exc, method, self.api.Errors_pb2) from None
+        except FutureTimeout:
+            # kortex_api: future.result(timeout) raised; the call may or may not have reached the arm.
+            if self.session_lost.is_set():
+                raise KortexFailure(
+                    "connection_lost", f"{method}: no answer within {opts.timeout_ms} ms; {self._session_detail()}"
+                ) from None
+            raise KortexFailure(
+                "timeout",
+                f"{method}: no answer within {opts.timeout_ms} ms (concurrent.futures.TimeoutError from its future)",
+            ) from None
         except Exception as exc:
-            raise KortexFailure("connection_lost", f"{method}: {type(exc).__name__}: {exc}") from None
+            extra = f"; {self._session_detail()}" if self.session_lost.is_set() else ""
+            raise KortexFailure("connection_lost", f"{method}: {type(exc).__name__}: {exc}{extra}") from None
 
     def positions_deg(self) -> Array:
-        fb = self._call("RefreshFeedback", self.cyclic.RefreshFeedback, options=self.opts)
+        fb = self._call("RefreshFeedback", self.cyclic.RefreshFeedback, opts=self.opts)
         act = fb.actuators
         if len(act) != self.n:
             raise KortexFailure(
@@ -192,17 +277,26 @@ class KortexArm:
         return np.array([a.position for a in act], dtype=np.float64)
 
     def send_speeds_deg(self, deg: Array) -> None:
+        if len(deg) != self.n or not np.all(np.isfinite(deg)):  # to_wire_deg refuses these first
+            raise KortexFailure("nan", f"SendJointSpeedsCommand: refused {list(deg)}: not {self.n} finite values")
         msg = self.api.Base_pb2.JointSpeeds()
         for i, v in enumerate(deg):  # every joint, every time: a missing one is sub-code 57
             js = msg.joint_speeds.add()
             js.joint_identifier = i
             js.value = float(v)
             js.duration = 0
-        self._call("SendJointSpeedsCommand", self.base.SendJointSpeedsCommand, msg, options=self.opts)
+        self._call("SendJointSpeedsCommand", self.base.SendJointSpeedsCommand, msg, opts=self.opts)
         self.moving = bool(np.any(deg != 0.0))
 
     def stop(self) -> None:
-        self._call("Stop", self.base.Stop, options=self.slow_opts)
+        """Stop(); tried even after the session was lost (the link may be back). Sub-code 19
+        (ROBOT_NOT_MOVING: the arm refuses to stop because it is still) counts as delivered."""
+        try:
+            self._call("Stop", self.base.Stop, opts=self.slow_opts, check_session=False)
+        except KortexFailure as f:
+            if f.sub_code != ROBOT_NOT_MOVING:
+                raise
+            self.notes.append(f"Stop answered {f.detail}: delivered")
         self.moving = False
 
     def close(self) -> None:
@@ -214,7 +308,7 @@ class KortexArm:
                 self.errors.append(f"Stop at close: {exc}")
         steps: list[tuple[str, Callable[[], Any]]] = []
         if self.session is not None:
-            steps.append(("CloseSession", lambda: self.session.CloseSession(self.slow_opts)))
+            steps.append(("CloseSession", lambda: self.session.CloseSession(options=self.slow_opts)))
         steps.append(("SetActivationStatus", lambda: self.router.SetActivationStatus(False)))
         steps.append(("disconnect", self.transport.disconnect))
         for name, fn in steps:
@@ -226,19 +320,17 @@ class KortexArm:
 
 
 class KortexDriver:
-    """Driver (spjctl.driver) over a Kortex arm: Jaco-2 kinematics and a camera."""
+    """Driver (spjctl.driver) over a Kortex arm: a kinematic model and a camera."""
 
     def __init__(
-        self, cfg: RunConfig, api: KortexApi, clock: Clock, camera_kind: str, fake: Any = None
+        self, cfg: RunConfig, api: KortexApi, clock: Clock, camera_kind: str, model: RobotModel, fake: Any = None
     ) -> None:
-        from drivers.models import jaco2
-
-        self.model = jaco2
+        self.model = model  # a RobotModel (drivers.models): chain, limits, speeds, eMc, start pose
         self.clock = clock  # the supervisor paces the loop on it (the arm runs in its time)
         self.fake = fake  # the fake arm, when there is one (tests read its record)
-        n = jaco2.CHAIN.n
-        lo, hi = jaco2.joint_limits()
-        hw = np.asarray(jaco2.SPEED_LIMIT, dtype=np.float64)
+        n = model.n
+        lo, hi = model.limits("hardware")
+        hw = np.asarray(model.qdot_max, dtype=np.float64)
         qdot_max = hw.copy()
         if cfg.robot.speed_limit is not None:
             want = np.broadcast_to(np.asarray(cfg.robot.speed_limit, dtype=np.float64), (n,))
@@ -249,10 +341,11 @@ class KortexDriver:
             q_min=lo,
             q_max=hi,
             qdot_max=qdot_max,
-            eMc=jaco2.EMC,
-            roll_joint=jaco2.ROLL_JOINT,
+            eMc=model.eMc,
+            roll_joint=model.roll_joint,
             simulated=False,
         )
+        self._hw_qdot_max = hw.copy()
         target = Target(cfg)
         if cfg.inject.active():
             raise ConfigError(f"inject: errors are injected into the simulator drivers only, not {cfg.driver}")
@@ -262,7 +355,7 @@ class KortexDriver:
         from drivers.inject import Injector
 
         # Depth source only (camera.depth): estimated, the camera's own, unless desired is asked for.
-        self.inject = Injector(cfg, camera_intrinsics(cfg, jaco2.INTRINSICS_640), jaco2.EMC, target)
+        self.inject = Injector(cfg, camera_intrinsics(cfg, model.intrinsics_640), model.eMc, target)
         if camera_kind == "opencv":
             from drivers.opencv_camera import OpenCvCamera
 
@@ -272,7 +365,7 @@ class KortexDriver:
 
             self.camera = AnalyticCamera(
                 target.points_o,
-                camera_intrinsics(cfg, jaco2.INTRINSICS_640),
+                camera_intrinsics(cfg, model.intrinsics_640),
                 cfg.camera.noise_px,
                 cfg.camera.pose_source,
                 cfg.seed,
@@ -284,7 +377,7 @@ class KortexDriver:
         self.arm: KortexArm | None = None
         try:
             self.arm = KortexArm(api, cfg, n)
-            q_ref = np.asarray(cfg.robot.q0, dtype=np.float64) if cfg.robot.q0 is not None else jaco2.Q0
+            q_ref = np.asarray(cfg.robot.q0, dtype=np.float64) if cfg.robot.q0 is not None else model.q0
             raw = np.radians(self.arm.positions_deg())
             self.q = unwrap_start(raw, q_ref, lo, hi)
         except BaseException:
@@ -296,7 +389,7 @@ class KortexDriver:
         self.fMo = self._fMc(self.q) @ target.cMo0
 
     def _fMc(self, q: Array) -> Array:
-        return self.model.CHAIN.fMe(q) @ self.model.EMC
+        return self.model.chain.fMe(q) @ self.model.eMc
 
     def read(self) -> Observation:
         assert self.arm is not None
@@ -323,11 +416,12 @@ class KortexDriver:
         )
 
     def eJe(self, q: Array) -> Array:
-        return self.model.CHAIN.eJe(q)
+        return self.model.chain.eJe(q)
 
     def write(self, qdot: Array) -> None:
         assert self.arm is not None
-        self.arm.send_speeds_deg(to_wire_deg(qdot, self.info.qdot_max))
+        # The configured limit, never above the arm's own (even if info.qdot_max were corrupted).
+        self.arm.send_speeds_deg(to_wire_deg(qdot, np.minimum(self.info.qdot_max, self._hw_qdot_max)))
 
     def stop(self) -> None:
         if self.arm is not None:
@@ -342,6 +436,15 @@ class KortexDriver:
             close()
 
 
+#: The model both Kortex drivers use unless ``robot.model`` names another: the arms that speak Kortex are Gen3s.
+DEFAULT_MODEL = "gen3"
+
+
+def kortex_model(cfg: RunConfig) -> RobotModel:
+    """The kinematic model (``robot.model``, default Gen3), independent of the transport."""
+    return get_model(cfg.robot.model or DEFAULT_MODEL)
+
+
 def camera_kind(cfg: RunConfig, default: str) -> str:
     """camera.kind when set explicitly, else the driver's default (recorded in the config)."""
     if "kind" in cfg.camera.model_fields_set:
@@ -353,4 +456,4 @@ def camera_kind(cfg: RunConfig, default: str) -> str:
 def make_kortex(cfg: RunConfig) -> KortexDriver:
     """Entry point ``kortex``: a real arm through ``kortex_api`` (real time always)."""
     api = load_kortex_api()
-    return KortexDriver(cfg, api, MonotonicClock(), camera_kind(cfg, "opencv"))
+    return KortexDriver(cfg, api, MonotonicClock(), camera_kind(cfg, "opencv"), kortex_model(cfg))

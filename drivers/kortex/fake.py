@@ -22,15 +22,31 @@ What it reproduces (SPEC section 3):
   zero command; a command missing a joint is refused with sub-code 57
   (CONTROL_ACTUATOR_COUNT_MISMATCH), a speed above a joint's limit with 60
   (CONTROL_LARGE_SPEED), any command in the wrong servoing mode with 75, in
-  fault with 22, in emergency stop with 25, a call slower than its
-  ``timeout_ms`` with 131 (METHOD_TIMEOUT); errors are ``KServerException``
-  with ``get_error_code()`` / ``get_error_sub_code()``;
-* it can be told to fault, to e-stop, to stall one call (delay), or to drop the
-  connection (after a drop nothing reaches it, and - the pessimistic case - the
-  arm keeps its last speeds);
+  fault with 22, in emergency stop with 25; ``Stop()`` on an arm that is not
+  moving with 19 (ROBOT_NOT_MOVING); errors are ``KServerException`` with
+  ``get_error_code()`` / ``get_error_sub_code()``;
+* client side, as ``kortex_api`` does it: a call that gets no answer within its
+  ``timeout_ms`` raises ``concurrent.futures.TimeoutError`` (the stub's
+  ``future.result(timeout)``), not a server error; a connection reset raises the
+  socket's ``ConnectionResetError`` from ``send``; a deactivated router
+  (``SetActivationStatus(False)``) ``KClientException``; ``SessionManager(router,
+  connectionTimeoutCallback)`` calls its callback when nothing came back for
+  ``session_inactivity_timeout`` ms (the real one's keep-alive thread; here
+  checked on the arm's clock at every call and while a call waits);
+  ``CloseSession`` never raises (the real one swallows its errors);
+* arm state: ``Common_pb2.ArmState`` values (``ARMSTATE_SERVOING_READY`` = 7,
+  ``ARMSTATE_IN_FAULT`` = 4, ...) in ``RefreshFeedback().base.active_state``;
+* it can be told to fault, to e-stop, to stall one call (delay), to drop the
+  connection (reset: nothing reaches it any more) or to fall silent (no answer
+  to anything: calls time out, the session callback fires); in both of the
+  last two - the pessimistic case - the arm keeps its last speeds;
 * it keeps its own record of every call it received (``record``, optionally a
   JSON-lines ``journal`` file), so tests check what reached the arm, in the
-  arm's units.
+  arm's units. Journal lines: ``{"t", "method", "ok", ...}``; a refused call
+  has ``"error": <sub-code>``, a call that got no answer ``"timed_out": true``.
+
+:func:`make_kortex_fake` builds it from a kinematic model (actuator count, limits,
+speeds and start pose: a Gen3 unless ``robot.model`` says otherwise).
 
 The arm is integrated kinematically on its own clock (:mod:`spjctl.rate`): a
 simulated clock advanced by the loop's rate keeper (deterministic, instant
@@ -39,17 +55,21 @@ tests) or real time.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import sys
 import threading
+import time
 from collections.abc import Callable
+from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
-from drivers.kortex.transport import KortexApi
+from drivers.kortex.transport import SUB_ERROR_NAMES, KortexApi
 from spjctl.config import RunConfig
 from spjctl.rate import Clock, MonotonicClock, SimClock
 
@@ -57,19 +77,72 @@ Array = np.ndarray
 
 # Base_pb2.ServoingMode
 UNSPECIFIED_SERVOING_MODE, SINGLE_LEVEL_SERVOING, LOW_LEVEL_SERVOING, BYPASS_SERVOING = 0, 2, 3, 4
-# Errors_pb2.ErrorCodes (the ones the fake uses)
-ERROR_PROTOCOL_SERVER, ERROR_DEVICE = 1, 3
-# Errors_pb2.SubErrorCodes
+
+
+class _Enum:
+    """A protobuf enum's Python surface (``EnumTypeWrapper``): Name, Value, items, attributes."""
+
+    def __init__(self, name: str, values: dict[str, int]) -> None:
+        self._name, self._values = name, dict(values)
+        self._names = {v: k for k, v in values.items()}
+        for k, v in values.items():
+            setattr(self, k, v)
+
+    def Name(self, number: int) -> str:
+        try:
+            return self._names[int(number)]
+        except KeyError:
+            raise ValueError(f"Enum {self._name} has no name defined for value {number!r}") from None
+
+    def Value(self, name: str) -> int:
+        try:
+            return self._values[name]
+        except KeyError:
+            raise ValueError(f"Enum {self._name} has no value defined for name {name!r}") from None
+
+    def items(self) -> list[tuple[str, int]]:
+        return list(self._values.items())
+
+
+# Errors_pb2.ErrorCodes
+ErrorCodes = _Enum(
+    "ErrorCodes",
+    {"ERROR_NONE": 0, "ERROR_PROTOCOL_SERVER": 1, "ERROR_PROTOCOL_CLIENT": 2, "ERROR_DEVICE": 3, "ERROR_INTERNAL": 4},
+)
+ERROR_PROTOCOL_SERVER, ERROR_PROTOCOL_CLIENT, ERROR_DEVICE = 1, 2, 3
+# Errors_pb2.SubErrorCodes (the values of Kinova's API reference; the fake uses a few)
+SubErrorCodes = _Enum("SubErrorCodes", {v: k for k, v in SUB_ERROR_NAMES.items()})
 INVALID_PARAM = 3
 INVALID_SESSION = 12
 INVALID_PASSWORD = 15
 USER_NOT_FOUND = 16
+ROBOT_NOT_MOVING = 19
 ROBOT_IN_FAULT = 22
 ROBOT_IN_EMERGENCY_STOP = 25
 CONTROL_ACTUATOR_COUNT_MISMATCH = 57
 CONTROL_LARGE_SPEED = 60
 WRONG_SERVOING_MODE = 75
+SESSION_NOT_IN_CONTROL = 130
 METHOD_TIMEOUT = 131
+
+# Common_pb2.ArmState
+ArmState = _Enum(
+    "ArmState",
+    {
+        "ARMSTATE_UNSPECIFIED": 0,
+        "ARMSTATE_BASE_INITIALIZATION": 1,
+        "ARMSTATE_IDLE": 2,
+        "ARMSTATE_INITIALIZATION": 3,
+        "ARMSTATE_IN_FAULT": 4,
+        "ARMSTATE_MAINTENANCE": 5,
+        "ARMSTATE_SERVOING_LOW_LEVEL": 6,
+        "ARMSTATE_SERVOING_READY": 7,
+        "ARMSTATE_SERVOING_PLAYING_SEQUENCE": 8,
+        "ARMSTATE_SERVOING_MANUALLY_CONTROLLED": 9,
+        "ARMSTATE_RESERVED": 255,
+    },
+)
+ARMSTATE_IN_FAULT, ARMSTATE_SERVOING_READY = 4, 7
 
 TCP_PORT = 10000
 
@@ -183,7 +256,7 @@ class ActuatorFeedback:
 
 
 class Feedback:
-    def __init__(self, actuators: list[ActuatorFeedback], active_state: str) -> None:
+    def __init__(self, actuators: list[ActuatorFeedback], active_state: int) -> None:
         self.actuators = actuators
         self.base = SimpleNamespace(active_state=active_state)
 
@@ -207,6 +280,8 @@ Base_pb2 = SimpleNamespace(
 )
 Session_pb2 = SimpleNamespace(CreateSessionInfo=CreateSessionInfo)
 BaseCyclic_pb2 = SimpleNamespace(Feedback=Feedback)
+Errors_pb2 = SimpleNamespace(ErrorCodes=ErrorCodes, SubErrorCodes=SubErrorCodes, **dict(SubErrorCodes.items()))
+Common_pb2 = SimpleNamespace(ArmState=ArmState, **dict(ArmState.items()))
 
 
 class RouterClientSendOptions:
@@ -215,8 +290,30 @@ class RouterClientSendOptions:
         self.delay_ms = 0
         self.timeout_ms = 10000
 
+    def getTimeoutInSecond(self) -> float:
+        return self.timeout_ms / 1000
+
+
+def _timeout_s(options: RouterClientSendOptions | None) -> float:
+    # The stubs' default argument is a fresh RouterClientSendOptions(): 10 s.
+    return (options if options is not None else RouterClientSendOptions()).getTimeoutInSecond()
+
 
 # -- the arm -------------------------------------------------------------------------
+class SessionWatch:
+    """What the real SessionManager's keep-alive thread tracks: the last answer from the arm."""
+
+    def __init__(self, callback: Callable[[], None], inactivity_s: float, now: float) -> None:
+        self.callback = callback
+        self.inactivity_s = inactivity_s
+        self.last_rx = now  # reset at every answer, and after each firing (as the real thread does)
+        self.fired = 0
+
+    @property
+    def due(self) -> float:
+        return self.last_rx + self.inactivity_s
+
+
 class FakeKortexArm:
     """The robot behind the fake API: state, kinematic integration, faults, record."""
 
@@ -233,6 +330,7 @@ class FakeKortexArm:
         fault_at_s: float | None = None,
         estop_at_s: float | None = None,
         drop_at_s: float | None = None,
+        silence_at_s: float | None = None,
         delay_at_s: float | None = None,
         delay_s: float = 0.0,
         journal: str | Path | None = None,
@@ -249,13 +347,17 @@ class FakeKortexArm:
         self.speed_limit_deg = lim
         self.username, self.password = username, password
         self.servoing_mode = servoing_mode
-        self.state = "ready"  # ready | fault | estop
+        self.state = ARMSTATE_SERVOING_READY  # Common_pb2.ArmState
+        self.estopped = False  # an e-stop is a fault state whose commands get sub-code 25
         self.connected = False
-        self.dropped = False
+        self.dropped = False  # connection reset: every send fails at once
+        self.silent = False  # nothing answers: every call times out
+        self.controlled_elsewhere = False  # another session holds control (single-level servoing)
         self.sessions: list[dict[str, Any]] = []
         self.session_open = False
+        self.watches: list[SessionWatch] = []
         self.record: list[dict[str, Any]] = []
-        self._events = {"fault": fault_at_s, "estop": estop_at_s, "drop": drop_at_s}
+        self._events = {"fault": fault_at_s, "estop": estop_at_s, "drop": drop_at_s, "silence": silence_at_s}
         self._delay_at, self._delay_s = delay_at_s, float(delay_s)
         self._t = clock.now()
         self._lock = threading.RLock()
@@ -266,19 +368,26 @@ class FakeKortexArm:
 
     # -- test controls ----------------------------------------------------------------
     def fault(self) -> None:
-        with self._lock:
-            self._advance()
-            self._apply("fault")
+        self._inject("fault")
 
     def estop(self) -> None:
-        with self._lock:
-            self._advance()
-            self._apply("estop")
+        self._inject("estop")
 
     def drop(self) -> None:
+        self._inject("drop")
+
+    def silence(self) -> None:
+        self._inject("silence")
+
+    def _inject(self, what: str) -> None:
         with self._lock:
             self._advance()
-            self._apply("drop")
+            self._apply(what)
+
+    def seize_control_at(self, t: float) -> None:
+        """From ``t`` on another client (the Web App, another program) holds control: commands get 130."""
+        with self._lock:
+            self._events["seize"] = t
 
     def stall_next_call(self, seconds: float) -> None:
         with self._lock:
@@ -290,12 +399,17 @@ class FakeKortexArm:
 
     @property
     def stop_count(self) -> int:
+        """Stop() calls that reached the arm (answered or refused, e.g. 19 on a still arm)."""
         return len(self.calls("Stop"))
 
     @property
     def speed_commands(self) -> list[dict[str, Any]]:
         """Accepted SendJointSpeedsCommand calls (speeds in deg/s, by joint identifier)."""
         return [r for r in self.calls("SendJointSpeedsCommand") if r["ok"]]
+
+    @property
+    def state_name(self) -> str:
+        return ArmState.Name(self.state)
 
     def positions_deg(self) -> Array:
         """Joint positions as the feedback reports them: float32 degrees in [0, 360)."""
@@ -313,8 +427,13 @@ class FakeKortexArm:
         self._events[what] = None
         if what == "drop":
             self.dropped = True  # the arm keeps its speeds: nothing can reach it any more
+        elif what == "silence":
+            self.silent = True  # ditto, but calls hang until their timeout instead of failing
+        elif what == "seize":
+            self.controlled_elsewhere = True
         else:
-            self.state = what
+            self.state = ARMSTATE_IN_FAULT
+            self.estopped = self.estopped or what == "estop"
             self.v[:] = 0.0  # a fault or an e-stop brakes the arm
 
     def _advance(self) -> None:
@@ -344,22 +463,69 @@ class FakeKortexArm:
         self._log(method, False, error=sub, **data)
         return KServerException(code, sub, text)
 
+    # -- the client's side of the wire ------------------------------------------------
+    def watch(self, callback: Callable[[], None], inactivity_ms: int) -> SessionWatch:
+        with self._lock:
+            w = SessionWatch(callback, inactivity_ms / 1000.0, self.clock.now())
+            self.watches.append(w)
+            return w
+
+    def unwatch(self, w: SessionWatch) -> None:
+        with self._lock:
+            if w in self.watches:
+                self.watches.remove(w)
+
+    def _fire_watches(self) -> None:
+        """The keep-alive thread's check, at the current time: fire every overdue callback."""
+        now = self.clock.now()
+        for w in list(self.watches):
+            while w.inactivity_s > 0 and now > w.due:
+                w.last_rx = w.due  # the real thread resets its stamp so it fires once per period
+                w.fired += 1
+                w.callback()
+
+    def _wait(self, seconds: float) -> None:
+        """Wait on the clock for an answer that may not come; the session thread runs meanwhile."""
+        end = self.clock.now() + seconds
+        while True:
+            now = self.clock.now()
+            nxt = min([w.due for w in self.watches if w.inactivity_s > 0 and w.due > now] + [end])
+            if nxt > now:
+                self.clock.sleep(nxt - now + (1e-9 if nxt < end else 0.0))
+            self._fire_watches()
+            if self.clock.now() >= end:
+                return
+
+    def answered(self) -> None:
+        """An answer (a result or a server error) reached the client: the session is alive."""
+        now = self.clock.now()
+        for w in self.watches:
+            w.last_rx = now
+
     def enter(self, method: str, options: RouterClientSendOptions | None) -> None:
-        """Every call: the connection, then an injected stall (outside the lock)."""
+        """Every call: the connection, the session thread, then an injected stall (outside the lock)."""
         with self._lock:
             self._advance()
-            if self.dropped or not self.connected:
-                raise KClientException(f"{method}: connection to the robot lost")
+            self._fire_watches()
+            if self.dropped:
+                raise ConnectionResetError(104, f"Connection reset by peer ({method})")
+            if not self.connected:
+                raise KClientException(f"{method}: not connected")
+            silent = self.silent
             stall = 0.0
-            if self._delay_at is not None and self.clock.now() >= self._delay_at:
+            if not silent and self._delay_at is not None and self.clock.now() >= self._delay_at:
                 self._delay_at, stall = None, self._delay_s
+        timeout = _timeout_s(options)
+        if silent:  # nothing reaches the arm and nothing comes back
+            self._wait(timeout)
+            raise FutureTimeout()
         if stall > 0.0:
-            timeout = (options.timeout_ms if options is not None else 10000) / 1000.0
-            self.clock.sleep(min(stall, timeout))
-            if stall > timeout:
+            self._wait(min(stall, timeout))
+            if stall > timeout:  # the arm drops the late request; the client's future times out
                 with self._lock:
                     self._advance()
-                    raise self._error(method, ERROR_DEVICE, METHOD_TIMEOUT, f"{method} timed out")
+                    self._log(method, False, timed_out=True, timeout_ms=round(timeout * 1000.0))
+                raise FutureTimeout()
 
     # -- API ---------------------------------------------------------------------------
     def create_session(self, info: CreateSessionInfo) -> None:
@@ -408,12 +574,14 @@ class FakeKortexArm:
             entries = list(msg.joint_speeds)
             speeds = {int(e.joint_identifier): float(e.value) for e in entries}
             data = {"speeds_deg": [[int(e.joint_identifier), float(e.value)] for e in entries]}
-            if self.state == "estop":
+            if self.estopped:
                 raise self._error(m, ERROR_DEVICE, ROBOT_IN_EMERGENCY_STOP, "robot in emergency stop", **data)
-            if self.state == "fault":
+            if self.state == ARMSTATE_IN_FAULT:
                 raise self._error(m, ERROR_DEVICE, ROBOT_IN_FAULT, "robot in fault", **data)
             if self.servoing_mode != SINGLE_LEVEL_SERVOING:
                 raise self._error(m, ERROR_DEVICE, WRONG_SERVOING_MODE, "not in single-level servoing", **data)
+            if self.controlled_elsewhere:
+                raise self._error(m, ERROR_DEVICE, SESSION_NOT_IN_CONTROL, "session not in control", **data)
             if len(entries) != self.n or sorted(speeds) != list(range(self.n)):
                 raise self._error(
                     m, ERROR_DEVICE, CONTROL_ACTUATOR_COUNT_MISMATCH,
@@ -435,27 +603,26 @@ class FakeKortexArm:
     def stop(self) -> None:
         with self._lock:
             self._need_session("Stop")
-            self.v[:] = 0.0  # accepted in fault or e-stop too: the arm is braked anyway
-            self._log("Stop", True, state=self.state)
+            if not np.any(self.v):  # braked by a fault, an earlier Stop or a zero command
+                raise self._error(
+                    "Stop", ERROR_DEVICE, ROBOT_NOT_MOVING, "robot is not moving", state=self.state_name
+                )
+            self.v[:] = 0.0
+            self._log("Stop", True, state=self.state_name)
 
     def clear_faults(self) -> None:
         with self._lock:
             self._need_session("ClearFaults")
-            if self.state == "fault":
-                self.state = "ready"
-            self._log("ClearFaults", True, state=self.state)
+            if self.state == ARMSTATE_IN_FAULT and not self.estopped:  # an e-stop must be released first
+                self.state = ARMSTATE_SERVOING_READY
+            self._log("ClearFaults", True, state=self.state_name)
 
     def feedback(self) -> Feedback:
         with self._lock:
             self._need_session("RefreshFeedback")
             pos = self._wrapped()
             vel = self.v.astype(np.float32)
-            return Feedback(
-                [ActuatorFeedback(float(p), float(v)) for p, v in zip(pos, vel, strict=True)],
-                {"ready": "ARMSTATE_SERVOING_READY", "fault": "ARMSTATE_IN_FAULT"}.get(
-                    self.state, "ARMSTATE_IN_FAULT"
-                ),
-            )
+            return Feedback([ActuatorFeedback(float(p), float(v)) for p, v in zip(pos, vel, strict=True)], self.state)
 
 
 class FakeNetwork:
@@ -479,6 +646,11 @@ class FakeNetwork:
         return self.hosts[(ip, port)]
 
 
+def drop_connection_timeout_callback() -> None:
+    """kortex_api's default connection-timeout callback: one line on stderr."""
+    print(f"[SessionManager] Connection timeout detected ({time.time()})", file=sys.stderr)
+
+
 def make_api(network: FakeNetwork) -> KortexApi:
     """The fake's ``kortex_api`` surface, bound to ``network``."""
 
@@ -495,73 +667,85 @@ def make_api(network: FakeNetwork) -> KortexApi:
                 self.arm.connected = False
 
     class RouterClient:
-        def __init__(self, transport: TCPTransport, error_callback: Callable[[Exception], None]) -> None:
+        def __init__(self, transport: TCPTransport, errorCallback: Callable[[Exception], None] | None = None) -> None:
             self.transport = transport
-            self.error_callback = error_callback
-            self.active = True
+            self.errorCallback = errorCallback
+            self.m_isActive = True
 
-        def SetActivationStatus(self, status: bool) -> None:
-            self.active = bool(status)
+        def SetActivationStatus(self, isActive: bool) -> None:
+            self.m_isActive = bool(isActive)
 
-        @property
-        def arm(self) -> FakeKortexArm:
-            if self.transport.arm is None or not self.active:
-                raise KClientException("router not connected")
-            return self.transport.arm
+        def rpc(self, method: str, options: RouterClientSendOptions | None, fn: Callable[[FakeKortexArm], Any]) -> Any:
+            """One call: sent, answered (a result or a server error) or timed out, as the stubs do."""
+            if not self.m_isActive:
+                raise KClientException("Activation Status set to False")
+            arm = self.transport.arm
+            if arm is None:
+                raise KClientException(f"{method}: transport not connected")
+            arm.enter(method, options)
+            try:
+                return fn(arm)
+            finally:  # a KServerException is an answer too
+                arm.answered()
 
     class SessionManager:
-        def __init__(self, router: RouterClient) -> None:
+        def __init__(
+            self, router: RouterClient, connectionTimeoutCallback: Callable[[], None] = drop_connection_timeout_callback
+        ) -> None:
             self.router = router
+            self.m_connectionTimeoutCallback = connectionTimeoutCallback
+            self._watch: SessionWatch | None = None
 
-        def CreateSession(self, info: CreateSessionInfo, options: RouterClientSendOptions | None = None) -> None:
-            arm = self.router.arm
-            arm.enter("CreateSession", options)
-            arm.create_session(info)
+        def CreateSession(self, createSessionInfo: CreateSessionInfo, options=None) -> None:
+            self.router.rpc("CreateSession", options, lambda arm: arm.create_session(createSessionInfo))
+            arm = self.router.transport.arm
+            assert arm is not None
+            # The real one starts its keep-alive thread here, watching session_inactivity_timeout.
+            self._watch = arm.watch(self.m_connectionTimeoutCallback, createSessionInfo.session_inactivity_timeout)
 
-        def CloseSession(self, options: RouterClientSendOptions | None = None) -> None:
-            arm = self.router.arm
-            arm.enter("CloseSession", options)
-            arm.close_session()
+        def CloseSession(self, options=None) -> None:
+            """Never raises (the real one passes on a timeout and prints any other error)."""
+            if self._watch is not None and self.router.transport.arm is not None:
+                self.router.transport.arm.unwatch(self._watch)
+            self._watch = None
+            with contextlib.suppress(Exception):
+                self.router.rpc("CloseSession", options, lambda arm: arm.close_session())
 
     class BaseClient:
         def __init__(self, router: RouterClient) -> None:
             self.router = router
 
-        def _arm(self, method: str, options: RouterClientSendOptions | None) -> FakeKortexArm:
-            arm = self.router.arm
-            arm.enter(method, options)
-            return arm
-
-        def SetServoingMode(self, info: ServoingModeInformation, deviceId: int = 0, options=None) -> None:
-            self._arm("SetServoingMode", options).set_servoing_mode(info)
+        def SetServoingMode(self, servoingmodeinformation, deviceId: int = 0, options=None) -> None:
+            self.router.rpc("SetServoingMode", options, lambda a: a.set_servoing_mode(servoingmodeinformation))
 
         def GetServoingMode(self, deviceId: int = 0, options=None) -> ServoingModeInformation:
-            return ServoingModeInformation(self._arm("GetServoingMode", options).servoing_mode)
+            return self.router.rpc("GetServoingMode", options, lambda a: ServoingModeInformation(a.servoing_mode))
 
         def GetActuatorCount(self, deviceId: int = 0, options=None) -> ActuatorInformation:
-            return ActuatorInformation(self._arm("GetActuatorCount", options).n)
+            return self.router.rpc("GetActuatorCount", options, lambda a: ActuatorInformation(a.n))
 
-        def SendJointSpeedsCommand(self, joint_speeds: JointSpeeds, deviceId: int = 0, options=None) -> None:
-            self._arm("SendJointSpeedsCommand", options).send_joint_speeds(joint_speeds)
+        def SendJointSpeedsCommand(self, jointspeeds: JointSpeeds, deviceId: int = 0, options=None) -> None:
+            self.router.rpc("SendJointSpeedsCommand", options, lambda a: a.send_joint_speeds(jointspeeds))
 
         def Stop(self, deviceId: int = 0, options=None) -> None:
-            self._arm("Stop", options).stop()
+            self.router.rpc("Stop", options, lambda a: a.stop())
 
         def ClearFaults(self, deviceId: int = 0, options=None) -> None:
-            self._arm("ClearFaults", options).clear_faults()
+            self.router.rpc("ClearFaults", options, lambda a: a.clear_faults())
 
         def GetMeasuredJointAngles(self, deviceId: int = 0, options=None) -> JointAngles:
-            arm = self._arm("GetMeasuredJointAngles", options)
-            return JointAngles([JointAngle(i, float(p)) for i, p in enumerate(arm.positions_deg())])
+            return self.router.rpc(
+                "GetMeasuredJointAngles",
+                options,
+                lambda a: JointAngles([JointAngle(i, float(p)) for i, p in enumerate(a.positions_deg())]),
+            )
 
     class BaseCyclicClient:
         def __init__(self, router: RouterClient) -> None:
             self.router = router
 
         def RefreshFeedback(self, deviceId: int = 0, options=None) -> Feedback:
-            arm = self.router.arm
-            arm.enter("RefreshFeedback", options)
-            return arm.feedback()
+            return self.router.rpc("RefreshFeedback", options, lambda a: a.feedback())
 
     return KortexApi(
         name="kortex-fake",
@@ -575,25 +759,26 @@ def make_api(network: FakeNetwork) -> KortexApi:
         Session_pb2=Session_pb2,
         KServerException=KServerException,
         probe=network.probe,
+        Errors_pb2=Errors_pb2,
     )
 
 
 # -- entry point ``kortex-fake`` ------------------------------------------------------
-def make_fake_arm(cfg: RunConfig, clock: Clock) -> FakeKortexArm:
-    from drivers.models import jaco2
-
+def make_fake_arm(cfg: RunConfig, clock: Clock, model: Any) -> FakeKortexArm:
+    """The arm of ``model`` (a RobotModel): its actuator count, speed limits (deg/s) and start pose."""
     f = cfg.robot.fake
-    q0 = np.asarray(cfg.robot.q0, dtype=np.float64) if cfg.robot.q0 is not None else jaco2.Q0
+    q0 = np.asarray(cfg.robot.q0, dtype=np.float64) if cfg.robot.q0 is not None else np.asarray(model.q0)
     return FakeKortexArm(
         clock,
         np.degrees(q0),
-        np.degrees(jaco2.SPEED_LIMIT),
+        np.degrees(np.asarray(model.qdot_max, dtype=np.float64)),
         actuators=f.actuators,
         username="admin",
         password="admin",
         fault_at_s=f.fault_at_s,
         estop_at_s=f.estop_at_s,
         drop_at_s=f.drop_at_s,
+        silence_at_s=f.silence_at_s,
         delay_at_s=f.delay_at_s,
         delay_s=f.delay_s,
         journal=f.journal,
@@ -605,10 +790,11 @@ def make_kortex_fake(cfg: RunConfig):  # -> adapter.KortexDriver
 
     Simulated clock (advanced by the loop's rate keeper) unless ``loop.realtime``.
     """
-    from drivers.kortex.adapter import KortexDriver, camera_kind
+    from drivers.kortex.adapter import KortexDriver, camera_kind, kortex_model
 
+    model = kortex_model(cfg)
     clock: Clock = MonotonicClock() if cfg.loop.realtime else SimClock()
-    arm = make_fake_arm(cfg, clock)
+    arm = make_fake_arm(cfg, clock, model)
     net = FakeNetwork(clock)
     net.add(cfg.robot.fake.ip, arm)
-    return KortexDriver(cfg, make_api(net), clock, camera_kind(cfg, "analytic"), fake=arm)
+    return KortexDriver(cfg, make_api(net), clock, camera_kind(cfg, "analytic"), model, fake=arm)

@@ -42,6 +42,8 @@ class KortexApi:
     KServerException: type[BaseException]
     #: probe(ip, port, timeout_s): return when something answers, raise OSError otherwise.
     probe: Callable[[str, int, float], None]
+    #: ``Errors_pb2`` (``SubErrorCodes.Name``), when the package has it.
+    Errors_pb2: Any = None
 
 
 def tcp_probe(ip: str, port: int, timeout_s: float) -> None:
@@ -55,7 +57,7 @@ def load_kortex_api() -> KortexApi:
     try:
         from kortex_api.autogen.client_stubs.BaseClientRpc import BaseClient
         from kortex_api.autogen.client_stubs.BaseCyclicClientRpc import BaseCyclicClient
-        from kortex_api.autogen.messages import Base_pb2, Session_pb2
+        from kortex_api.autogen.messages import Base_pb2, Errors_pb2, Session_pb2
         from kortex_api.Exceptions.KServerException import KServerException
         from kortex_api.RouterClient import RouterClient, RouterClientSendOptions
         from kortex_api.SessionManager import SessionManager
@@ -76,4 +78,72 @@ def load_kortex_api() -> KortexApi:
         Session_pb2=Session_pb2,
         KServerException=KServerException,
         probe=tcp_probe,
+        Errors_pb2=Errors_pb2,
     )
+
+
+#: Errors_pb2.SubErrorCodes the adapter may meet, by value (Kinova's API reference,
+#: ``api_python/doc/markdown/enums/Api/SubErrorCodes.md``): names for when the wheel is absent.
+SUB_ERROR_NAMES: dict[int, str] = {
+    0: "SUB_ERROR_NONE",
+    1: "METHOD_FAILED",
+    2: "UNIMPLEMENTED",
+    3: "INVALID_PARAM",
+    4: "UNSUPPORTED_SERVICE",
+    5: "UNSUPPORTED_METHOD",
+    6: "TOO_LARGE_ENCODED_FRAME_BUFFER",
+    7: "FRAME_ENCODING_ERR",
+    8: "FRAME_DECODING_ERR",
+    9: "INCOMPATIBLE_HEADER_VERSION",
+    10: "UNSUPPORTED_FRAME_TYPE",
+    11: "UNREGISTERED_NOTIFICATION_RECEIVED",
+    12: "INVALID_SESSION",
+    13: "PAYLOAD_DECODING_ERR",
+    14: "UNREGISTERED_FRAME_RECEIVED",
+    15: "INVALID_PASSWORD",
+    16: "USER_NOT_FOUND",
+    17: "ENTITY_NOT_FOUND",
+    18: "ROBOT_MOVEMENT_IN_PROGRESS",
+    19: "ROBOT_NOT_MOVING",
+    20: "NO_MORE_STORAGE_SPACE",
+    21: "ROBOT_NOT_READY",
+    22: "ROBOT_IN_FAULT",
+    23: "ROBOT_IN_MAINTENANCE",
+    24: "ROBOT_IN_UPDATE_MODE",
+    25: "ROBOT_IN_EMERGENCY_STOP",
+    26: "SINGLE_LEVEL_SERVOING",
+    27: "LOW_LEVEL_SERVOING",
+    48: "VALUE_IS_ABOVE_MAXIMUM",
+    49: "VALUE_IS_BELOW_MINIMUM",
+    50: "DEVICE_DISCONNECTED",
+    51: "DEVICE_NOT_READY",
+    52: "INVALID_DEVICE",
+    53: "SAFETY_THRESHOLD_REACHED",
+    54: "INVALID_USER_SESSION_ACCESS",
+    55: "CONTROL_MANUAL_STOP",
+    56: "CONTROL_OUTSIDE_WORKSPACE",
+    57: "CONTROL_ACTUATOR_COUNT_MISMATCH",
+    58: "CONTROL_INVALID_DURATION",
+    59: "CONTROL_INVALID_SPEED",
+    60: "CONTROL_LARGE_SPEED",
+    61: "CONTROL_INVALID_ACCELERATION",
+    64: "CONTROL_WRONG_MODE",
+    65: "CONTROL_JOINT_POSITION_LIMIT",
+    72: "CONTROL_UNINITIALIZED",
+    74: "CONTROL_UNDEFINED",
+    75: "WRONG_SERVOING_MODE",
+    76: "CONTROL_WRONG_STARTING_SPEED",
+    108: "ROUTER_UNVAILABLE",  # sic: Kinova's spelling
+    130: "SESSION_NOT_IN_CONTROL",
+    131: "METHOD_TIMEOUT",
+}
+
+
+def sub_code_name(sub: int, errors_pb2: Any = None) -> str:
+    """The SubErrorCodes name of ``sub``: the wheel's own enum when given, else the table."""
+    if errors_pb2 is not None:
+        try:
+            return str(errors_pb2.SubErrorCodes.Name(int(sub)))
+        except (ValueError, AttributeError, TypeError):
+            pass  # a code newer than the wheel, or no enum: fall back to the table
+    return SUB_ERROR_NAMES.get(int(sub), f"UNKNOWN_SUB_ERROR_{int(sub)}")
