@@ -54,6 +54,11 @@ STEP_LAWS: list[tuple[str, list[str], int | None]] = [
     ("jpc_desired", ["controller.law=jpc_desired", "controller.gain.kind=constant", "controller.gain.lam=0.5"], None),
     ("spj (RFM)", ["controller.law=spjasm"], 2),
     ("spjasm (full)", ["controller.law=spjasm"], 1),
+    # Table 10 laws (spjctl.laws_classic): no fast step, the fast path runs the reference.
+    *(
+        (name, [f"controller.law={name}", "controller.gain.kind=constant", "controller.gain.lam=0.5"], None)
+        for name in ("pbvs", "ibvs_2half", "ibvs_partitioned", "ibvs_cylindrical", "hybrid_switched")
+    ),
 ]
 
 ROBOTS = (("viper850", "viper850-sim"), ("jaco2", "jaco2-sim"))

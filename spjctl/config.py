@@ -59,8 +59,22 @@ class TieBreakConfig(_Model):
     direction: Literal[1, -1] = 1
 
 
+class ClassicLawsConfig(_Model):
+    """Parameters of the Table 10 laws (spjctl.laws_classic) that the gain does not cover."""
+
+    #: XY/Z-partitioned IBVS: wz = k_wz lambda wrap(theta_z - theta_z*), vz = k_vz lambda ln(sigma*/sigma).
+    k_wz: float = Field(1.0, gt=0)
+    k_vz: float = Field(1.0, gt=0)
+    #: Switched IBVS/PBVS: switch when the idle law's V exceeds hybrid_gamma x its value at the last switch.
+    hybrid_gamma: float = Field(2.0, gt=1)
+    hybrid_start: Literal["pbvs", "ibvs"] = "pbvs"
+
+
 class ControllerConfig(_Model):
-    law: Literal["spjasm", "spjesm", "esm", "mjp", "mesm", "jpc_current", "jpc_desired"] = "spjasm"
+    law: Literal[
+        "spjasm", "spjesm", "esm", "mjp", "mesm", "jpc_current", "jpc_desired",
+        "pbvs", "ibvs_2half", "ibvs_partitioned", "ibvs_cylindrical", "hybrid_switched",
+    ] = "spjasm"
     gain: GainConfig = GainConfig()
     #: None: alpha = 1 on the driver's roll joint (joint 6 of the Viper850, 7 of the Jaco-2).
     part_jacobian: list[PartJacobianEntry] | None = None
@@ -69,6 +83,7 @@ class ControllerConfig(_Model):
     switching: Literal["latched", "hysteresis"] = "latched"
     hysteresis_deg: float = Field(5.0, ge=0)
     tie_break: TieBreakConfig = TieBreakConfig()
+    classic: ClassicLawsConfig = ClassicLawsConfig()
     #: Run the step through spjctl.fastpath (same results within 1e-12); false = the
     #: plain spjctl.laws composition (the reference).
     fast_path: bool = True

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from spjctl import laws
+from spjctl.classic_task import CLASSIC_LAWS, ClassicTask
 from spjctl.config import ConfigError, ControllerConfig, GainConfig
 from spjctl.geometry import inv_h, roll_error, twist_transform
 from spjctl.step import SIGMA_FULL, SIGMA_RFM, ControlOutput
@@ -78,6 +79,8 @@ class Controller:
         self.epsilon = math.radians(cfg.epsilon_deg)
         self.hysteresis = math.radians(cfg.hysteresis_deg)
         self.sigma = 0
+        # The Table 10 laws (spjctl.laws_classic): features and switched-law state there.
+        self.classic = ClassicTask(cfg, s_star, Z_star, self.cdMo, self.cVe) if cfg.law in CLASSIC_LAWS else None
         self._checked = False  # part Jacobian checked against the arm (first step)
         # Fast path (spjctl.fastpath): the reference's results (tested within 1e-12), ~5x cheaper.
         self._fast = None
@@ -88,6 +91,8 @@ class Controller:
 
     def reset(self) -> None:
         self.sigma = 0
+        if self.classic is not None:
+            self.classic.reset()
 
     def _update_sigma(self, delta: float) -> int:
         """Switching signal of (25)-(26): RFM while |delta| > epsilon."""
@@ -154,7 +159,9 @@ class Controller:
         sigma = 0
         if self.switching:
             sigma = self.sigma = self._update_sigma(delta)
-        if sigma == SIGMA_RFM:
+        if self.classic is not None:
+            out, sigma = self.classic.step(s, Z, cMo, e, L_s, eJe, self.gain)
+        elif sigma == SIGMA_RFM:
             kappa = self.cfg.tie_break.kappa if self.tie_joint >= 0 else 0.0
             tie_dir = self._tie_dir(delta, eJe) if kappa > 0.0 else 1.0
             out = laws.spj(e, L_s, self.L_star, self.cVe, self.J_p, self.gain, kappa, self.tie_joint, tie_dir)

@@ -15,12 +15,14 @@ Array = np.ndarray
 
 SIGMA_FULL = 1  # J_sm (ESM) over all joints
 SIGMA_RFM = 2  # roll-first mode, J_sp
+SIGMA_HYBRID_PBVS = 3  # switched IBVS/PBVS law (spjctl.classic_task) running PBVS
+SIGMA_HYBRID_IBVS = 4  # ... running IBVS
 
 
 @dataclass
 class ControlOutput:
     qdot: Array
-    sigma: int  # 1 full law, 2 roll-first mode; 0 for laws without switching
+    sigma: int  # 1 full law, 2 roll-first mode, 3/4 switched law in PBVS/IBVS; 0 for laws without switching
     lam: float
     delta: float  # roll error (rad), nan when no pose estimate
     err_norm: float  # |e|_2
@@ -31,4 +33,5 @@ class ControlOutput:
 
     @property
     def mode(self) -> str:
-        return {SIGMA_RFM: "rfm", SIGMA_FULL: "full"}.get(self.sigma, "law")
+        modes = {SIGMA_RFM: "rfm", SIGMA_FULL: "full", SIGMA_HYBRID_PBVS: "pbvs", SIGMA_HYBRID_IBVS: "ibvs"}
+        return modes.get(self.sigma, "law")

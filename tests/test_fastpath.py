@@ -252,7 +252,13 @@ def test_config_switch_selects_the_reference() -> None:
     cfg = load_config(None, ["controller.fast_path=false"])
     ctrl = Controller(cfg.controller, S_STAR, Z_STAR, CDMO, VIPER_EMC, 6, 5)
     assert ctrl._fast is None
-    assert fastpath.FAST_LAWS == set(ControllerConfig.model_fields["law"].annotation.__args__)
+    # Every law of the config has a fast step, except the Table 10 laws, which the fast path
+    # hands to the reference by design (spjctl.classic_task; tests/test_laws_classic.py).
+    from spjctl.classic_task import CLASSIC_LAWS
+
+    config_laws = set(ControllerConfig.model_fields["law"].annotation.__args__)
+    assert fastpath.FAST_LAWS | CLASSIC_LAWS == config_laws
+    assert not fastpath.FAST_LAWS & CLASSIC_LAWS
 
 
 def test_recorded_fast_run_replays_bit_exact(tmp_path) -> None:
