@@ -14,9 +14,9 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.viper850 import CHAIN as VIPER_CHAIN
-from drivers.viper850 import EMC as VIPER_EMC
-from drivers.viper850 import Q0 as VIPER_Q0
+from drivers.models.viper850 import CHAIN as VIPER_CHAIN
+from drivers.models.viper850 import EMC as VIPER_EMC
+from drivers.models.viper850 import Q0 as VIPER_Q0
 from spjctl import laws_classic as lc
 from spjctl.classic_task import CLASSIC_LAWS
 from spjctl.config import ConfigError, ControllerConfig, load_config
