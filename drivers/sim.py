@@ -29,7 +29,7 @@ from drivers.inject import Injector
 from drivers.models import SIM_DRIVER_MODELS, RobotModel, get_model
 from drivers.urdf_gen import urdf_path
 from spjctl.config import ConfigError, RunConfig
-from spjctl.driver import DriverInfo, Observation
+from spjctl.driver import DriverInfo, DriverModel, Observation, described_by
 from spjctl.geometry import homogeneous, inv_h
 from spjctl.target import Target
 
@@ -232,6 +232,14 @@ class SimDriver:
         self.arm.close()
 
 
+def describe(cfg: RunConfig) -> DriverModel:
+    """What make_sim will simulate (no PyBullet client): for the config checks at load."""
+    model = resolve_model(cfg)
+    lo, hi = model_limits(cfg, model)
+    return DriverModel(model.n, lo, hi, model.qdot_max.copy(), model.q0.copy(), simulated=True)
+
+
+@described_by(describe)
 def make_sim(cfg: RunConfig) -> SimDriver:
     """Entry points ``sim`` (model = ``robot.model``, default viper850) and ``<model>-sim``."""
     model = resolve_model(cfg)

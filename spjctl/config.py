@@ -4,24 +4,126 @@ Every field has a default, so an empty file is the paper's headline case
 (Viper850, 180 deg pure rotation, SPJASM alpha = 1, epsilon = 45 deg, adaptive
 gain (3.0, 0.3, 10)). Unknown fields are errors. Errors are reported as one
 line naming the file and the dotted field (:class:`ConfigError`).
+
+A config can move a real arm, so every number is checked at load: finite
+everywhere (``allow_inf_nan=False``), positive where a limit, a period, a size
+or a gain must be, integers within what the parts downstream accept, and
+(:func:`check_for_driver`) per-joint values of the driver's joint count, q0
+inside its joint limits, the part Jacobian on its joints; all before any
+driver is built. YAML is read bounded: a file over :data:`MAX_CONFIG_BYTES`,
+nesting or aliases expanding beyond :data:`MAX_YAML_NODES` values (an alias
+bomb) are refused, and error messages quote inputs through a bounded repr.
 """
 
 from __future__ import annotations
 
 import copy
+import ipaddress
+import math
+import os
+import re
+import reprlib
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainValidator,
+    SecretStr,
+    ValidationError,
+    WithJsonSchema,
+    field_validator,
+    model_validator,
+)
+
+if TYPE_CHECKING:
+    from spjctl.driver import DriverModel
+
+#: A config file larger than this is refused unread (configs are a few kB).
+MAX_CONFIG_BYTES = 1 << 20
+#: A YAML document whose values, aliases expanded, outnumber this is refused (alias bombs).
+MAX_YAML_NODES = 100_000
+#: Environment variable read for ``robot.password`` when the config does not give one.
+PASSWORD_ENV = "SPJCTL_ROBOT_PASSWORD"
+#: How a secret is shown in a dumped config (a log, ``config show``); reading it back means "unset".
+SECRET_MASK = "**********"
 
 
 class ConfigError(Exception):
     """A config problem, formatted as ``<file>: <field>: <message>``."""
 
 
+_repr = reprlib.Repr()
+_repr.maxstring = _repr.maxother = 60
+_repr.maxlist = _repr.maxtuple = _repr.maxdict = _repr.maxset = 6
+_repr.maxlevel = 3
+
+
+def short_repr(value: Any, limit: int = 120) -> str:
+    """A repr bounded in time and length, whatever the value (huge, deep or self-referencing)."""
+    try:
+        text = _repr.repr(value)
+    except Exception:  # a repr that raises still gets named
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # Every float field of every section is finite: NaN or Inf reaching a limit, a gain or
+    # a command is how a bad value becomes motion.
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
+
+
+def _per_joint(value: Any) -> float | list[float] | None:
+    """A per-joint limit: one number for every joint, or one per joint; finite and > 0."""
+    if value is None:
+        return None
+    if isinstance(value, (list, tuple)):
+        if not value:
+            raise ValueError("needs one positive value or one per joint (got an empty list)")
+        return [_positive(v, f"value {i + 1} ") for i, v in enumerate(value)]
+    return _positive(value, "")
+
+
+def _positive(v: Any, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"{what}must be a number > 0 (got {short_repr(v)})")
+    try:
+        x = float(v)
+    except OverflowError:
+        raise ValueError(f"{what}is out of range (got {short_repr(v)})") from None
+    if not (math.isfinite(x) and x > 0.0):
+        raise ValueError(f"{what}must be finite and > 0 (got {short_repr(v)})")
+    return x
+
+
+#: robot.speed_limit, safety.accel_limit: a number or a list of numbers, each finite and > 0.
+PerJointLimit = Annotated[
+    float | list[float] | None,
+    PlainValidator(_per_joint),
+    WithJsonSchema({"anyOf": [{"type": "number"}, {"type": "array", "items": {"type": "number"}}, {"type": "null"}]}),
+]
+
+_LABEL = r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+_HOSTNAME = re.compile(rf"^(?=.{{1,253}}$){_LABEL}(?:\.{_LABEL})*$")
+
+
+def _address(value: Any) -> str:
+    if not isinstance(value, str):
+        raise ValueError(f"must be an IP address or a host name (got {short_repr(value)})")
+    try:
+        ipaddress.ip_address(value)
+    except ValueError:
+        if not _HOSTNAME.match(value):
+            raise ValueError(f"is not an IP address or a host name (got {short_repr(value)})") from None
+    return value
+
+
+#: An IP address or a DNS host name (no port, no spaces, no NUL).
+Address = Annotated[str, PlainValidator(_address), WithJsonSchema({"type": "string"})]
 
 
 class GainConfig(_Model):
@@ -44,9 +146,16 @@ class GainConfig(_Model):
 class PartJacobianEntry(_Model):
     """One sensitivity of the part Jacobian (20): joint (1-based) -> twist axis."""
 
-    joint: int = Field(ge=1)
+    joint: int = Field(ge=1, le=64)
     axis: Literal["vx", "vy", "vz", "wx", "wy", "wz"] = "wz"
     value: float = 1.0
+
+    @field_validator("value")
+    @classmethod
+    def _nonzero(cls, v: float) -> float:
+        if v == 0.0:
+            raise ValueError("must not be 0 (a zero sensitivity selects nothing)")
+        return v
 
 
 class TieBreakConfig(_Model):
@@ -77,7 +186,7 @@ class ControllerConfig(_Model):
     ] = "spjasm"
     gain: GainConfig = GainConfig()
     #: None: alpha = 1 on the driver's roll joint (joint 6 of the Viper850, 7 of the Jaco-2).
-    part_jacobian: list[PartJacobianEntry] | None = None
+    part_jacobian: list[PartJacobianEntry] | None = Field(None, min_length=1, max_length=64)
     alpha: float = Field(1.0, gt=0, description="roll sensitivity when part_jacobian is None")
     epsilon_deg: float = Field(45.0, ge=0, le=180)
     switching: Literal["latched", "hysteresis"] = "latched"
@@ -123,9 +232,9 @@ class KortexFakeConfig(_Model):
     """
 
     #: The fake answers on this address only; any other robot.ip is unreachable.
-    ip: str = "192.168.1.10"
+    ip: Address = "192.168.1.10"
     #: Actuators the fake reports; None = the kinematic model's joint count.
-    actuators: int | None = Field(None, gt=0)
+    actuators: int | None = Field(None, gt=0, le=64)
     fault_at_s: float | None = Field(None, ge=0)
     estop_at_s: float | None = Field(None, ge=0)
     drop_at_s: float | None = Field(None, ge=0)
@@ -133,7 +242,7 @@ class KortexFakeConfig(_Model):
     silence_at_s: float | None = Field(None, ge=0)
     #: From delay_at_s on, one call takes delay_s longer (a stall on the robot side).
     delay_at_s: float | None = Field(None, ge=0)
-    delay_s: float = Field(0.0, ge=0)
+    delay_s: float = Field(0.0, ge=0, le=3600)
     #: JSON-lines journal of every call the fake received (its own record).
     journal: str | None = None
 
@@ -150,30 +259,45 @@ class RobotConfig(_Model):
     #: sim: viper850). ``drivers.models.get_model(name)`` gives its joints, limits, speeds, eMc.
     model: Literal["viper850", "jaco2", "gen3", "gen3-6dof"] | None = None
     joint_limits: Literal["hardware", "simulator"] = "hardware"
-    q0: list[float] | None = None
+    #: Start pose (rad), one value per joint, inside the joint limits (checked at load).
+    q0: list[float] | None = Field(None, min_length=1, max_length=64)
     #: Per-joint speed limit (rad/s) for saturation; None = driver default (0.7 for the Viper850).
-    speed_limit: list[float] | float | None = None
+    speed_limit: PerJointLimit = None
     saturate: bool = True
     # Kortex connection (drivers "kortex", "kortex-fake").
-    ip: str = "192.168.1.10"
-    port: int = 10000
-    username: str = "admin"
-    password: str = "admin"
-    session_timeout_ms: int = Field(1000, gt=0)
-    connection_timeout_ms: int = Field(2000, gt=0)
+    ip: Address = "192.168.1.10"
+    port: int = Field(10000, ge=1, le=65535)
+    username: str = Field("admin", min_length=1, max_length=256)
+    #: Never written to a log or printed (shown as SECRET_MASK); unset = $SPJCTL_ROBOT_PASSWORD,
+    #: else Kinova's factory default "admin".
+    password: SecretStr = Field(default_factory=lambda: SecretStr(os.environ.get(PASSWORD_ENV, "admin")))
+    # Kortex sends these as uint32 milliseconds; an hour is far beyond any sensible session.
+    session_timeout_ms: int = Field(1000, gt=0, le=3_600_000)
+    connection_timeout_ms: int = Field(2000, gt=0, le=3_600_000)
     fake: KortexFakeConfig = KortexFakeConfig()
+
+    @field_validator("password", mode="before")
+    @classmethod
+    def _password(cls, v: Any) -> Any:
+        # A dumped config shows the mask: reading it back means "not given" (env, then default).
+        if v is None or (isinstance(v, str) and v == SECRET_MASK):
+            return SecretStr(os.environ.get(PASSWORD_ENV, "admin"))
+        if isinstance(v, str) and len(v) > 1024:
+            raise ValueError("is longer than 1024 characters")
+        return v
 
 
 class CameraConfig(_Model):
     kind: Literal["analytic", "rendered", "opencv"] = "analytic"
-    width: int = Field(640, gt=0)
-    height: int = Field(480, gt=0)
+    # An image is width x height bytes at least: bounded so a typo cannot ask for gigabytes.
+    width: int = Field(640, gt=0, le=16384)
+    height: int = Field(480, gt=0, le=16384)
     #: Intrinsics in pixels; None = driver default (ViSP's 868, 869, 320, 240 at 640x480).
-    px: float | None = None
-    py: float | None = None
-    u0: float | None = None
-    v0: float | None = None
-    noise_px: float = Field(0.0, ge=0)
+    px: float | None = Field(None, gt=0)
+    py: float | None = Field(None, gt=0)
+    u0: float | None = Field(None, ge=0)
+    v0: float | None = Field(None, ge=0)
+    noise_px: float = Field(0.0, ge=0, le=1000)
     #: Analytic camera: "enforce" loses the target when a point leaves the image
     #: ([0, width) x [0, height) in pixels), as a rendered or real camera does; "ignore"
     #: projects onto an unbounded image plane (ViSP's simulated features).
@@ -196,10 +320,10 @@ class CameraConfig(_Model):
     #: points are the tag corners), set = must agree with it for a camera that sees a tag.
     tag_size: float = Field(0.096, gt=0)
     min_decision_margin: float = Field(30.0, ge=0)
-    hold_frames: int = Field(5, ge=0)
+    hold_frames: int = Field(5, ge=0, le=1_000_000)
     #: OpenCV camera: a device index (0, "0"), a video file or a stream URL.
-    device: int | str = "0"
-    calibration: str | None = None
+    device: Annotated[int, Field(ge=0, le=1024)] | Annotated[str, Field(min_length=1, max_length=4096)] = "0"
+    calibration: str | None = Field(None, min_length=1, max_length=4096)
 
 
 #: Default convergence threshold for image-based cameras (see LoopConfig.threshold).
@@ -243,8 +367,8 @@ class InjectConfig(_Model):
 
 
 class LoopConfig(_Model):
-    dt: float = Field(0.04, gt=0)
-    max_iterations: int = Field(3000, gt=0)
+    dt: float = Field(0.04, gt=0, le=60)
+    max_iterations: int = Field(3000, gt=0, le=100_000_000)
     #: Converged when |e|_2 < threshold (SPEC section 4). The count to the
     #: ViSP-tutorial threshold (|e|_2 < 1e-2) is reported as well. Unless given, it
     #: follows the camera: 1e-5 for the analytic camera, 1e-3 for cameras that detect
@@ -261,7 +385,7 @@ class LoopConfig(_Model):
     settle_factor: float = Field(2.0, gt=0)
     settle_iterations: int = Field(25, gt=0)
     realtime: bool = False
-    deadline_factor: float = Field(2.0, gt=1)
+    deadline_factor: float = Field(2.0, gt=1, le=1000)
 
 
 class RecordConfig(_Model):
@@ -269,7 +393,7 @@ class RecordConfig(_Model):
     dir: str = "logs/runs"
     path: str | None = None
     flush_period_s: float = Field(1.0, gt=0)
-    image_every: int = Field(5, ge=0)
+    image_every: int = Field(5, ge=0, le=1_000_000)
     #: "process": JSON encoding, compression and file writing in a forked writer process
     #: (falls back to "inline" where no child can be made, e.g. daemonic workers).
     writer: Literal["process", "inline"] = "process"
@@ -280,17 +404,25 @@ class SafetyConfig(_Model):
 
     #: Per-joint acceleration limit (rad/s^2): the change of the command per period is
     #: scaled as a whole to fit. None = no limit.
-    accel_limit: list[float] | float | None = None
+    accel_limit: PerJointLimit = None
     #: Stop before a joint enters this margin of its position limit; None = 0 for a
     #: simulator, 5 deg for a real arm.
-    position_margin_deg: float | None = Field(None, ge=0)
+    position_margin_deg: float | None = Field(None, ge=0, le=90)
     #: Real time: a thread stops a moving arm when the loop stalls past the deadline.
     watchdog: bool = True
+    #: Feedback plausibility: a joint reading that implies a speed above this multiple of the
+    #: arm's limit (or of the command in effect, when larger) stops the run (feedback_jump).
+    feedback_speed_factor: float = Field(3.0, gt=1, le=1000)
+    #: Slack on that check (deg): encoder and float32 rounding, unwrapping at 0/360 deg.
+    feedback_tolerance_deg: float = Field(0.5, ge=0, le=90)
+    #: A Stop that fails is sent again, up to this many attempts in all.
+    stop_attempts: int = Field(3, ge=1, le=20)
 
 
 class RunConfig(_Model):
-    driver: str = "viper850-sim"
-    seed: int = 0
+    driver: str = Field("viper850-sim", min_length=1, max_length=128)
+    # numpy's SeedSequence takes any int >= 0; logs store it as JSON (int64 keeps every reader happy).
+    seed: int = Field(0, ge=0, le=2**63 - 1)
     scenario: ScenarioConfig = ScenarioConfig()
     target: TargetConfig = TargetConfig()
     controller: ControllerConfig = ControllerConfig()
@@ -319,34 +451,95 @@ class RunConfig(_Model):
         return self
 
 
+_UNION_TAG = re.compile(r"^([a-z-]+\[.*\]|int|float|str|bool|none|constrained-[a-z]+|function-.*)$")
+
+
 def _fmt_loc(loc: tuple[Any, ...]) -> str:
-    return ".".join(str(p) for p in loc if not (isinstance(p, str) and p.startswith("function-")))
+    # pydantic names the member of a union it tried (``int``, ``list[float]``): not a field.
+    return ".".join(short_repr(p, 40) if not isinstance(p, (str, int)) else str(p)
+                    for p in loc if not (isinstance(p, str) and _UNION_TAG.match(p)))
 
 
 def format_validation_error(source: str, err: ValidationError) -> str:
     """One line: ``source: field: message`` for the first error (count if more)."""
-    errs = err.errors()
+    errs = err.errors(include_url=False)
     first = errs[0]
     loc = _fmt_loc(first["loc"]) or "(root)"
-    msg = first["msg"]
+    msg = first["msg"].replace("\n", " ")
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
     if "input" in first and first["type"] not in ("missing", "extra_forbidden") and not isinstance(
         first["input"], dict
-    ):  # a whole section as "input" says nothing (model-level checks name their fields)
-        msg += f" (got {first['input']!r})"
+    ) and "(got " not in msg:  # a whole section as "input" says nothing (model-level checks name their fields)
+        msg += f" (got {short_repr(first['input'])})"
     if first["type"] == "extra_forbidden":
         msg = "unknown field"
     more = f" (+{len(errs) - 1} more)" if len(errs) > 1 else ""
     return f"{source}: {loc}: {msg}{more}"
 
 
-def parse_value(text: str) -> Any:
+def _check_size(data: Any, where: str) -> None:
+    """Refuse a YAML value that is self-referencing or expands beyond MAX_YAML_NODES values.
+
+    ``yaml.safe_load`` shares aliased nodes, so loading an alias bomb is cheap; whatever
+    walks the result (validation, deepcopy, repr, JSON) pays the expansion. Counted once per
+    distinct node (memoized by identity): linear in the document, not in its expansion.
+    """
+    sizes: dict[int, int] = {}
+    active: set[int] = set()
+
+    def size(x: Any, depth: int) -> int:
+        if not isinstance(x, (dict, list)):
+            return 1
+        key = id(x)
+        if key in sizes:
+            return sizes[key]
+        if key in active:
+            raise ConfigError(f"{where}: a YAML value contains itself (recursive alias): refused")
+        if depth > 100:
+            raise ConfigError(f"{where}: YAML nested more than 100 levels deep: refused")
+        active.add(key)
+        items = list(x.keys()) + list(x.values()) if isinstance(x, dict) else x
+        n = 1
+        for item in items:
+            n += size(item, depth + 1)
+            if n > MAX_YAML_NODES:
+                raise ConfigError(
+                    f"{where}: YAML expands to more than {MAX_YAML_NODES:,} values (aliases): refused"
+                )
+        active.discard(key)
+        sizes[key] = n
+        return n
+
+    size(data, 0)
+
+
+def _load_yaml(text: str, where: str) -> Any:
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{where}:{line}: invalid YAML: {short_repr(problem, 160).strip(chr(39))}") from None
+    except (RecursionError, MemoryError):
+        raise ConfigError(f"{where}: YAML nested too deeply: refused") from None
+    except ValueError as exc:  # e.g. an integer literal too long for int() (sys.get_int_max_str_digits)
+        raise ConfigError(f"{where}: invalid YAML value: {short_repr(str(exc), 160)}") from None
+    _check_size(data, where)
+    return data
+
+
+def parse_value(text: str, where: str = "--set") -> Any:
     """A ``--set`` value is YAML: 1.5, true, [0, 0, 0.1], hardware."""
-    return yaml.safe_load(text)
+    return _load_yaml(text, where)
 
 
 def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
     node = data
     parts = dotted.split(".")
+    if not all(parts):
+        raise ConfigError(f"--set {short_repr(dotted, 80)}: empty field name")
     for p in parts[:-1]:
         nxt = node.get(p)
         if not isinstance(nxt, dict):
@@ -360,23 +553,25 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     data = copy.deepcopy(data)
     for item in overrides:
         if "=" not in item:
-            raise ConfigError(f"--set {item}: expected FIELD=VALUE")
+            raise ConfigError(f"--set {short_repr(item, 80)}: expected FIELD=VALUE")
         key, val = item.split("=", 1)
-        set_path(data, key.strip(), parse_value(val))
+        set_path(data, key.strip(), parse_value(val, f"--set {short_repr(key.strip(), 60)}"))
     return data
 
 
 def read_yaml(path: Path) -> dict[str, Any]:
     try:
-        text = path.read_text()
+        with open(path, "rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_CONFIG_BYTES >> 10} KiB: not a config file")
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{path}:{where}: invalid YAML: {getattr(exc, 'problem', exc)}") from None
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})") from None
+    data = _load_yaml(text, str(path))
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -384,15 +579,78 @@ def read_yaml(path: Path) -> dict[str, Any]:
     return data
 
 
-def validate(data: dict[str, Any], source: str) -> RunConfig:
+def validate(data: dict[str, Any], source: str, check_driver: bool = True) -> RunConfig:
+    """Validate the fields, then (``check_driver``) the config against its driver's model."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: (root): expected a mapping of fields")
     try:
-        return RunConfig.model_validate(data)
+        cfg = RunConfig.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(format_validation_error(source, exc)) from None
+    except (RecursionError, OverflowError, MemoryError) as exc:
+        raise ConfigError(f"{source}: (root): cannot validate ({type(exc).__name__})") from None
+    if check_driver:
+        check_for_driver(cfg, source)
+    return cfg
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
-    """Load a YAML config (or the defaults) and apply ``--set`` overrides."""
+def check_for_driver(cfg: RunConfig, source: str = "config") -> DriverModel | None:
+    """Check per-joint values against the driver's model, before the driver is built.
+
+    ``robot.q0`` has the driver's joint count and lies inside its joint limits
+    (the ones ``robot.joint_limits`` selects); ``robot.speed_limit`` and
+    ``safety.accel_limit`` have one value or one per joint; part Jacobian (20)
+    entries name joints the arm has; the position margin leaves room to move.
+    Returns the model (None when the driver does not describe itself).
+    """
+    from spjctl.driver import UnknownDriverError, describe_driver
+
+    try:
+        model = describe_driver(cfg)
+    except UnknownDriverError as exc:
+        raise ConfigError(f"{source}: driver: {exc}") from None
+    except ConfigError as exc:  # the driver's own field checks (robot.model, robot.joint_limits)
+        raise ConfigError(f"{source}: {exc}") from None
+    if model is None:
+        return None
+    n = model.n_joints
+    q0 = cfg.robot.q0
+    if q0 is not None:
+        if len(q0) != n:
+            raise ConfigError(f"{source}: robot.q0: needs {n} values for driver {cfg.driver} (got {len(q0)})")
+        for j, (q, lo, hi) in enumerate(zip(q0, model.q_min, model.q_max, strict=True)):
+            if not (lo <= q <= hi):
+                raise ConfigError(
+                    f"{source}: robot.q0.{j}: {q:g} rad ({math.degrees(q):.1f} deg) is outside joint {j + 1}'s "
+                    f"limits [{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg"
+                )
+    for field, value in (("robot.speed_limit", cfg.robot.speed_limit), ("safety.accel_limit", cfg.safety.accel_limit)):
+        if isinstance(value, list) and len(value) not in (1, n):
+            raise ConfigError(
+                f"{source}: {field}: needs one value or {n} (one per joint of driver {cfg.driver}), got {len(value)}"
+            )
+    for i, entry in enumerate(cfg.controller.part_jacobian or []):
+        if entry.joint > n:
+            raise ConfigError(
+                f"{source}: controller.part_jacobian.{i}.joint: joint {entry.joint} does not exist "
+                f"(driver {cfg.driver} has joints 1..{n})"
+            )
+    margin = cfg.safety.position_margin_deg
+    if margin is not None and margin > 0:
+        span = [math.degrees(hi - lo) for lo, hi in zip(model.q_min, model.q_max, strict=True)]
+        for j, sp in enumerate(span):
+            if math.isfinite(sp) and 2.0 * margin >= sp:
+                raise ConfigError(
+                    f"{source}: safety.position_margin_deg: {margin:g} deg on both ends leaves joint {j + 1} "
+                    f"(range {sp:.1f} deg) no room to move"
+                )
+    return model
+
+
+def load_config(
+    path: str | Path | None = None, overrides: list[str] | None = None, check_driver: bool = True
+) -> RunConfig:
+    """Load a YAML config (or the defaults), apply ``--set`` overrides, validate (see :func:`validate`)."""
     data: dict[str, Any] = {}
     source = "<defaults>"
     if path is not None:
@@ -401,7 +659,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     if overrides:
         data = apply_overrides(data, overrides)
         source = f"{source} (with --set)"
-    return validate(data, source)
+    return validate(data, source, check_driver)
 
 
 def config_to_dict(cfg: RunConfig) -> dict[str, Any]:

@@ -6,6 +6,12 @@ ros2_control's read()/write(): ``read()`` returns one :class:`Observation`
 command, ``stop()`` brings the arm to rest. The core never imports a driver:
 drivers register a factory ``(RunConfig) -> Driver`` in the entry-point group
 ``spjctl.drivers`` and are found by name.
+
+A factory may also say what it will build before building it
+(:func:`describe_driver`): joint count, limits, start pose, whether it is a
+simulator. The config is checked against that model at load
+(:func:`spjctl.config.check_for_driver`), before a PyBullet client is made or
+an arm is connected. A factory declares it with :func:`described_by`.
 """
 
 from __future__ import annotations
@@ -101,6 +107,35 @@ class Driver(Protocol):
 DriverFactory = Callable[["RunConfig"], Driver]
 
 
+@dataclass(frozen=True)
+class DriverModel:
+    """What a driver will be, known without building it (no simulator client, no connection).
+
+    ``qdot_max`` is the arm's own per-joint speed limit (rad/s), before any
+    ``robot.speed_limit``; ``q0`` the start pose used when ``robot.q0`` is unset.
+    """
+
+    n_joints: int
+    q_min: Array  # rad (-inf for a continuous joint)
+    q_max: Array  # rad
+    qdot_max: Array  # rad/s
+    q0: Array  # rad
+    simulated: bool
+
+
+DriverDescriber = Callable[["RunConfig"], DriverModel]
+
+
+def described_by(describe: DriverDescriber) -> Callable[[DriverFactory], DriverFactory]:
+    """Decorator: attach ``describe(cfg) -> DriverModel`` to a driver factory."""
+
+    def attach(factory: DriverFactory) -> DriverFactory:
+        factory.describe = describe  # type: ignore[attr-defined]
+        return factory
+
+    return attach
+
+
 class UnknownDriverError(LookupError):
     pass
 
@@ -124,5 +159,15 @@ def load_driver_factory(name: str) -> DriverFactory:
     return eps[name].load()
 
 
+def describe_driver(cfg: RunConfig) -> DriverModel | None:
+    """The model of ``cfg.driver`` (None when its factory does not describe itself)."""
+    describe = getattr(load_driver_factory(cfg.driver), "describe", None)
+    return None if describe is None else describe(cfg)
+
+
 def make_driver(cfg: RunConfig) -> Driver:
+    """Check ``cfg`` against the driver's model (ConfigError), then build the driver."""
+    from spjctl.config import check_for_driver
+
+    check_for_driver(cfg)  # also when the config did not come through load_config (batch items)
     return load_driver_factory(cfg.driver)(cfg)

@@ -54,6 +54,38 @@ def controller_from_log(data: LogData, cfg: RunConfig) -> Controller:
     return Controller(cfg.controller, s_star, target.Z_star, target.cdMo, eMc, n, int(di["roll_joint"]))
 
 
+def resim_config(data: LogData) -> RunConfig:
+    """The log's config made safe to re-run: a simulator only, and no path taken from the log.
+
+    A log is a file anyone can hand over: its config must not pick the driver that is
+    built (a real arm, its IP) nor where files are written (a fake's journal, a
+    camera's device or calibration file, the log directory). Only a driver that
+    declares itself a simulator (:func:`spjctl.driver.describe_driver`) is run; the
+    paths are dropped (the new log goes where the command line says).
+    """
+    from spjctl.driver import describe_driver
+
+    cfg = log_config(data)
+    model = describe_driver(cfg)
+    if model is None or not model.simulated:
+        raise LogError(
+            f"{data.path}: driver: resim runs simulator drivers only; the log names {cfg.driver!r} "
+            "(a real arm or a stand-in for one): refused"
+        )
+    if cfg.camera.kind not in ("analytic", "rendered"):
+        raise LogError(f"{data.path}: camera.kind: resim runs simulated cameras only (the log names "
+                       f"{cfg.camera.kind!r}): refused")
+    return cfg.model_copy(
+        update={
+            "record": cfg.record.model_copy(update={"path": None, "dir": ".", "enabled": True}),
+            "robot": cfg.robot.model_copy(
+                update={"fake": cfg.robot.fake.model_copy(update={"journal": None})}
+            ),
+            "camera": cfg.camera.model_copy(update={"calibration": None, "device": "0"}),
+        }
+    )
+
+
 def replay(path: str | Path, tolerance: float = 0.0) -> ReplayReport:
     """Recompute every recorded command; ``tolerance`` is on max |difference| (rad/s)."""
     data = read_log(path, {T_OBS, T_CMD})
@@ -116,7 +148,7 @@ def resim(path: str | Path, tolerance: float = 0.0, out_path: Path | None = None
     problem = data.check_version()
     if problem:
         raise LogError(problem)
-    cfg = log_config(data)
+    cfg = resim_config(data)
     with tempfile.TemporaryDirectory() as tmp:
         result, p = run_episode(cfg, out_path or Path(tmp) / "resim.mcap")
         assert p is not None

@@ -74,7 +74,9 @@ def obs(q: list[float], Z: float = 1.0) -> Observation:
 
 
 def guard(*sets: str, simulated: bool = False) -> tuple[Supervisor, StubDriver, ListSink]:
-    cfg = load_config(None, ["loop.dt=0.1", *sets])
+    # The stub has 3 joints, not the config's driver's: its per-joint values are checked by the
+    # supervisor against the stub (DriverInfo), not at load against viper850-sim's model.
+    cfg = load_config(None, ["loop.dt=0.1", *sets], check_driver=False)
     d, s = StubDriver(simulated=simulated), ListSink()
     return Supervisor(cfg, d, s), d, s  # type: ignore[arg-type]
 

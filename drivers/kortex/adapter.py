@@ -74,7 +74,7 @@ import numpy as np
 from drivers.kortex.transport import KortexApi, load_kortex_api, sub_code_name
 from drivers.models import RobotModel, get_model
 from spjctl.config import ConfigError, RunConfig
-from spjctl.driver import DriverInfo, Observation
+from spjctl.driver import DriverInfo, DriverModel, Observation, described_by
 from spjctl.geometry import inv_h
 from spjctl.rate import Clock, MonotonicClock
 from spjctl.safety import SafetyStop
@@ -195,7 +195,7 @@ class KortexArm:
             self.transport.connect(rc.ip, rc.port)
             info = api.Session_pb2.CreateSessionInfo()
             info.username = rc.username
-            info.password = rc.password
+            info.password = rc.password.get_secret_value()
             info.session_inactivity_timeout = rc.session_timeout_ms  # ms
             info.connection_inactivity_timeout = rc.connection_timeout_ms  # ms
             # The keep-alive thread calls back when nothing came back from the arm for
@@ -453,6 +453,16 @@ def camera_kind(cfg: RunConfig, default: str) -> str:
     return default
 
 
+def describe_kortex(cfg: RunConfig) -> DriverModel:
+    """The Jaco-2 model both Kortex drivers use; a real arm (or its stand-in): not simulated."""
+    from drivers.models import jaco2
+
+    m = jaco2.MODEL
+    lo, hi = m.limits("hardware")
+    return DriverModel(m.n, lo, hi, m.qdot_max.copy(), m.q0.copy(), simulated=False)
+
+
+@described_by(describe_kortex)
 def make_kortex(cfg: RunConfig) -> KortexDriver:
     """Entry point ``kortex``: a real arm through ``kortex_api`` (real time always)."""
     api = load_kortex_api()

@@ -71,6 +71,7 @@ import numpy as np
 
 from drivers.kortex.transport import SUB_ERROR_NAMES, KortexApi
 from spjctl.config import RunConfig
+from spjctl.driver import DriverModel, described_by
 from spjctl.rate import Clock, MonotonicClock, SimClock
 
 Array = np.ndarray
@@ -785,6 +786,14 @@ def make_fake_arm(cfg: RunConfig, clock: Clock, model: Any) -> FakeKortexArm:
     )
 
 
+def describe_kortex_fake(cfg: RunConfig) -> DriverModel:
+    """The adapter's model; the fake stands in for a real arm: not simulated."""
+    from drivers.kortex.adapter import describe_kortex
+
+    return describe_kortex(cfg)
+
+
+@described_by(describe_kortex_fake)
 def make_kortex_fake(cfg: RunConfig):  # -> adapter.KortexDriver
     """Entry point ``kortex-fake``: the Kortex adapter over this fake's ``KortexApi``.
 
