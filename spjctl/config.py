@@ -71,6 +71,15 @@ def short_repr(value: Any, limit: int = 120) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def clip(text: Any, limit: int = 200) -> str:
+    """``str(text)`` on one line, at most ``limit`` characters (for error messages)."""
+    try:
+        s = " ".join(str(text).split())
+    except Exception:
+        s = f"<{type(text).__name__}>"
+    return s if len(s) <= limit else s[: limit - 3] + "..."
+
+
 class _Model(BaseModel):
     # Every float field of every section is finite: NaN or Inf reaching a limit, a gain or
     # a command is how a bad value becomes motion.
@@ -221,8 +230,9 @@ class ScenarioConfig(_Model):
 class TargetConfig(_Model):
     """Planar square target of 4 points (paper Table 4: +-0.045 m) at the desired depth."""
 
-    half_size: float = Field(0.045, gt=0)
-    desired_depth: float = Field(1.0, gt=0)
+    # Physical ranges (m): beyond them the interaction matrix under- or overflows.
+    half_size: float = Field(0.045, ge=1e-4, le=10)
+    desired_depth: float = Field(1.0, ge=1e-3, le=100)
 
 
 class KortexFakeConfig(_Model):
@@ -293,10 +303,10 @@ class CameraConfig(_Model):
     width: int = Field(640, gt=0, le=16384)
     height: int = Field(480, gt=0, le=16384)
     #: Intrinsics in pixels; None = driver default (ViSP's 868, 869, 320, 240 at 640x480).
-    px: float | None = Field(None, gt=0)
-    py: float | None = Field(None, gt=0)
-    u0: float | None = Field(None, ge=0)
-    v0: float | None = Field(None, ge=0)
+    px: float | None = Field(None, gt=0, le=1e6)
+    py: float | None = Field(None, gt=0, le=1e6)
+    u0: float | None = Field(None, ge=0, le=16384)
+    v0: float | None = Field(None, ge=0, le=16384)
     noise_px: float = Field(0.0, ge=0, le=1000)
     #: Analytic camera: "enforce" loses the target when a point leaves the image
     #: ([0, width) x [0, height) in pixels), as a rendered or real camera does; "ignore"
@@ -367,7 +377,7 @@ class InjectConfig(_Model):
 
 
 class LoopConfig(_Model):
-    dt: float = Field(0.04, gt=0, le=60)
+    dt: float = Field(0.04, ge=1e-4, le=60)
     max_iterations: int = Field(3000, gt=0, le=100_000_000)
     #: Converged when |e|_2 < threshold (SPEC section 4). The count to the
     #: ViSP-tutorial threshold (|e|_2 < 1e-2) is reported as well. Unless given, it
@@ -519,13 +529,13 @@ def _load_yaml(text: str, where: str) -> Any:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        line = f" line {mark.line + 1}" if mark is not None else ""
+        at = f"{where}: line {mark.line + 1}" if mark is not None else where
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{where}:{line}: invalid YAML: {short_repr(problem, 160).strip(chr(39))}") from None
+        raise ConfigError(f"{at}: invalid YAML: {clip(problem, 160)}") from None
     except (RecursionError, MemoryError):
         raise ConfigError(f"{where}: YAML nested too deeply: refused") from None
     except ValueError as exc:  # e.g. an integer literal too long for int() (sys.get_int_max_str_digits)
-        raise ConfigError(f"{where}: invalid YAML value: {short_repr(str(exc), 160)}") from None
+        raise ConfigError(f"{where}: invalid YAML value: {clip(str(exc).split(';')[0], 160)}") from None
     _check_size(data, where)
     return data
 
@@ -539,7 +549,7 @@ def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
     node = data
     parts = dotted.split(".")
     if not all(parts):
-        raise ConfigError(f"--set {short_repr(dotted, 80)}: empty field name")
+        raise ConfigError(f"--set {clip(dotted, 80)}: empty field name")
     for p in parts[:-1]:
         nxt = node.get(p)
         if not isinstance(nxt, dict):
@@ -553,9 +563,9 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     data = copy.deepcopy(data)
     for item in overrides:
         if "=" not in item:
-            raise ConfigError(f"--set {short_repr(item, 80)}: expected FIELD=VALUE")
+            raise ConfigError(f"--set {clip(item, 80)}: expected FIELD=VALUE")
         key, val = item.split("=", 1)
-        set_path(data, key.strip(), parse_value(val, f"--set {short_repr(key.strip(), 60)}"))
+        set_path(data, key.strip(), parse_value(val, f"--set {clip(key.strip(), 60)}"))
     return data
 
 

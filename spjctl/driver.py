@@ -167,7 +167,16 @@ def describe_driver(cfg: RunConfig) -> DriverModel | None:
 
 def make_driver(cfg: RunConfig) -> Driver:
     """Check ``cfg`` against the driver's model (ConfigError), then build the driver."""
-    from spjctl.config import check_for_driver
+    from spjctl.config import ConfigError, check_for_driver, clip
 
     check_for_driver(cfg)  # also when the config did not come through load_config (batch items)
-    return load_driver_factory(cfg.driver)(cfg)
+    factory = load_driver_factory(cfg.driver)
+    try:
+        return factory(cfg)
+    except (ConfigError, UnknownDriverError):
+        raise
+    except Exception as exc:
+        # Nothing has run yet: a value the driver (or a library under it: PyBullet, OpenCV)
+        # rejects is bad input, reported in one line like any other config error.
+        what = f"{type(exc).__name__}: {clip(exc)}"
+        raise ConfigError(f"driver {cfg.driver}: cannot be built from this config: {what}") from None
