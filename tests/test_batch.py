@@ -169,7 +169,8 @@ def test_failing_episodes_are_reported_and_the_others_complete(tmp_path: Path) -
                 {"name": "ok", "set": {"scenario.roll_deg": 30}},
                 # target 0.2 m closer: the goal needs q5 ~ 128 deg, beyond the 120 deg limit
                 {"name": "limit", "set": {"scenario.roll_deg": 0, "scenario.translation": [0, 0, -0.2]}},
-                # a part Jacobian on a joint the arm does not have: the controller raises
+                # a part Jacobian on a joint the arm does not have: refused before the driver is
+                # built (issue 10: checked against the driver's model), reported as that row's failure
                 {"name": "raises", "set": {"controller.part_jacobian": [{"joint": 9}]}},
                 {"name": "ok2", "set": {"scenario.roll_deg": 60}},
             ],
@@ -178,13 +179,14 @@ def test_failing_episodes_are_reported_and_the_others_complete(tmp_path: Path) -
     )
     out = tmp_path / "res"
     r = runner.invoke(app, ["batch", str(p), "--out", str(out), "--workers", "2"])
-    assert r.exit_code == 1  # an exception is a machinery failure
+    assert r.exit_code == 1  # a failed episode is a failure of the batch
     rows = {x["id"]: x for x in read_rows(out / "results.csv")}
     assert rows["ok"]["reason"] == rows["ok2"]["reason"] == "converged"
     assert rows["limit"]["reason"] == "joint_limit" and "joint 5" in rows["limit"]["detail"]
-    assert rows["raises"]["reason"] == "error" and "part_jacobian joint 9" in rows["raises"]["detail"]
+    assert rows["raises"]["reason"] == "config_error"
+    assert "controller.part_jacobian.0.joint: joint 9 does not exist" in rows["raises"]["detail"]
     md = (out / "results.md").read_text()
-    assert "NC (joint_limit: joint 5" in md and "NC (error: ValueError" in md
+    assert "NC (joint_limit: joint 5" in md and "NC (config_error: episode raises: controller.part_jacobian" in md
 
 
 def test_resume_skips_finished_episodes(tmp_path: Path) -> None:
