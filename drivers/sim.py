@@ -236,7 +236,7 @@ def describe(cfg: RunConfig) -> DriverModel:
     """What make_sim will simulate (no PyBullet client): for the config checks at load."""
     model = resolve_model(cfg)
     lo, hi = model_limits(cfg, model)
-    return DriverModel(model.n, lo, hi, model.qdot_max.copy(), model.q0.copy(), simulated=True)
+    return DriverModel(model.name, model.n, lo, hi, model.qdot_max.copy(), model.q0.copy(), simulated=True)
 
 
 @described_by(describe)

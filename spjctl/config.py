@@ -627,7 +627,9 @@ def check_for_driver(cfg: RunConfig, source: str = "config") -> DriverModel | No
     q0 = cfg.robot.q0
     if q0 is not None:
         if len(q0) != n:
-            raise ConfigError(f"{source}: robot.q0: needs {n} values for driver {cfg.driver} (got {len(q0)})")
+            raise ConfigError(
+                f"{source}: robot.q0: model {model.name} has {n} joints, got {len(q0)} values (driver {cfg.driver})"
+            )
         for j, (q, lo, hi) in enumerate(zip(q0, model.q_min, model.q_max, strict=True)):
             if not (lo <= q <= hi):
                 raise ConfigError(
@@ -637,13 +639,14 @@ def check_for_driver(cfg: RunConfig, source: str = "config") -> DriverModel | No
     for field, value in (("robot.speed_limit", cfg.robot.speed_limit), ("safety.accel_limit", cfg.safety.accel_limit)):
         if isinstance(value, list) and len(value) not in (1, n):
             raise ConfigError(
-                f"{source}: {field}: needs one value or {n} (one per joint of driver {cfg.driver}), got {len(value)}"
+                f"{source}: {field}: model {model.name} has {n} joints, got {len(value)} values "
+                f"(give one for all or one per joint)"
             )
     for i, entry in enumerate(cfg.controller.part_jacobian or []):
         if entry.joint > n:
             raise ConfigError(
                 f"{source}: controller.part_jacobian.{i}.joint: joint {entry.joint} does not exist "
-                f"(driver {cfg.driver} has joints 1..{n})"
+                f"(model {model.name} of driver {cfg.driver} has joints 1..{n})"
             )
     margin = cfg.safety.position_margin_deg
     if margin is not None and margin > 0:

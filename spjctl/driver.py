@@ -115,6 +115,7 @@ class DriverModel:
     ``robot.speed_limit``; ``q0`` the start pose used when ``robot.q0`` is unset.
     """
 
+    name: str  # the kinematic model's name (viper850, jaco2, gen3, ...)
     n_joints: int
     q_min: Array  # rad (-inf for a continuous joint)
     q_max: Array  # rad

@@ -459,7 +459,7 @@ def describe_kortex(cfg: RunConfig) -> DriverModel:
 
     m = jaco2.MODEL
     lo, hi = m.limits("hardware")
-    return DriverModel(m.n, lo, hi, m.qdot_max.copy(), m.q0.copy(), simulated=False)
+    return DriverModel(m.name, m.n, lo, hi, m.qdot_max.copy(), m.q0.copy(), simulated=False)
 
 
 @described_by(describe_kortex)
