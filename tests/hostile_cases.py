@@ -97,7 +97,10 @@ CONFIG_VALUES: list[tuple[str, str | None, list[str], int, list[str]]] = [
     ("q0_outside_limits", None, ["robot.q0=[10, -1.5708, 3.1416, 0, 1.5708, 0]"], 2, ["robot.q0.0", "limits"]),
     ("q0_outside_simulator_limits", None,
      ["robot.joint_limits=simulator", "robot.q0=[1.5, -1.5708, 3.1416, 0, 1.5708, 0]"], 2, ["robot.q0.0"]),
-    ("q0_outside_jaco_j2_kortex", KORTEX, ["robot.q0=[2.2, 0.1, 0, 4.75, 0, 1.68, 4.06]"], 2, ["robot.q0.1"]),
+    ("q0_outside_gen3_j2_kortex", KORTEX, ["robot.q0=[0, 2.5, 3.1416, -2.27, 0, 0.96, 1.57]"], 2, ["robot.q0.1"]),
+    ("q0_outside_jaco_j2_kortex", KORTEX, ["robot.model=jaco2", "robot.q0=[2.2, 0.1, 0, 4.75, 0, 1.68, 4.06]"], 2,
+     ["robot.q0.1"]),
+    ("kortex_unknown_model", KORTEX, ["robot.model=ur5"], 2, ["robot.model"]),
     ("q0_empty", None, ["robot.q0=[]"], 2, ["robot.q0"]),
     # the Kortex connection and the fake's faults
     ("port_zero", KORTEX, ["robot.port=0"], 2, ["robot.port"]),

@@ -454,10 +454,11 @@ def camera_kind(cfg: RunConfig, default: str) -> str:
 
 
 def describe_kortex(cfg: RunConfig) -> DriverModel:
-    """The Jaco-2 model both Kortex drivers use; a real arm (or its stand-in): not simulated."""
-    from drivers.models import jaco2
-
-    m = jaco2.MODEL
+    """The model both Kortex drivers use (:func:`kortex_model`); a real arm (or its stand-in): not simulated."""
+    try:
+        m = kortex_model(cfg)
+    except KeyError as exc:
+        raise ConfigError(f"robot.model: {exc.args[0]}") from None
     lo, hi = m.limits("hardware")
     return DriverModel(m.name, m.n, lo, hi, m.qdot_max.copy(), m.q0.copy(), simulated=False)
 
