@@ -3,12 +3,14 @@
 Truth is the float64 kinematic model (:class:`drivers.models.RobotModel`):
 the camera pose the camera sees from, the link poses and hence the target's
 projection are fMe(q) eMc in float64. PyBullet is the scene: the arm built
-from the model's URDF (``drivers/urdf/``), kept in step with q so that
-anything looking at the world sees the same arm; its ``getLinkState`` returns
-float32 numbers (a 1e-8 rad joint move changed the camera pose by 4.7e-10,
-20x too little, and positions were up to 6e-8 m off the model), which is why
-it is not the truth: with it, ESM at exactly 180 deg could never leave its
-equilibrium by round-off as a float64 simulation (and ViSP's C++) does.
+from the model's URDF (``drivers/urdf/``), set to q whenever something
+looks at it (:meth:`SimDriver.scene_link_pose`, the end of an episode); its ``getLinkState`` returns
+float32 numbers (measured on the Viper850: a 1e-10 rad move of joint 1 leaves
+PyBullet's camera position unchanged where the model moves it 5.3e-11 m, and
+PyBullet's positions are up to 5.9e-8 m off the model over 200 random
+configurations), which is why it is not the truth: with it, ESM at exactly
+180 deg never left its equilibrium, where a float64 simulation leaves it by
+round-off after a few steps and converges in 554 iterations (ViSP's C++: 558).
 The tests check that PyBullet agrees with the model to float32 precision.
 
 Joint motion is kinematic integration q <- q + q_dot dt (ViSP's simulator
@@ -161,9 +163,11 @@ class SimDriver:
         self.arm = PyBulletArm(urdf_path(model))
         self.q = q0
         self._scene_q: Array | None = None  # q the PyBullet arm was last set to
+        self._eJe: Array | None = None  # eJe at _eJe_q, computed with the pose in read()
+        self._eJe_q: Array | None = None
         self.t = 0.0
+        self.fMo = self.fMc(self.q) @ self.target.cMo0
         self.sync_scene()
-        self.fMo = self.scene_link_pose("camera") @ self.target.cMo0
         self.camera: SimCamera
         if cfg.camera.kind == "analytic":
             self.camera = AnalyticCamera(
@@ -179,7 +183,7 @@ class SimDriver:
 
     def fMc(self, q: Array) -> Array:
         """Camera pose (float64 model): the truth the camera sees from."""
-        return self.chain.fMe(q) @ self.eMc
+        return self.chain.fMe_eJe(q)[0] @ self.eMc
 
     def sync_scene(self) -> None:
         """Put the PyBullet arm at q (the scene follows the model; it never leads it)."""
@@ -193,7 +197,11 @@ class SimDriver:
         return self.arm.link_pose(link)
 
     def read(self) -> Observation:
-        fMc = self.scene_link_pose("camera")
+        # One pass over the joints gives the camera pose and eJe at this q; the loop asks for
+        # eJe(obs.q) next, which is then a look-up (driver.read and driver.eJe were 66 + 40 us).
+        fMe, self._eJe = self.chain.fMe_eJe(self.q)
+        self._eJe_q = self.q
+        fMc = fMe @ self.eMc
         r = self.camera.observe(fMc, self.fMo)
         if not self.inject.passthrough:
             r = self.inject(r, fMc, self.fMo)
@@ -213,6 +221,8 @@ class SimDriver:
         )
 
     def eJe(self, q: Array) -> Array:
+        if self._eJe is not None and (q is self._eJe_q or np.array_equal(q, self._eJe_q)):
+            return self._eJe.copy()
         return self.chain.eJe(q)
 
     def write(self, qdot: Array) -> None:

@@ -281,8 +281,8 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
             return np.flatnonzero((q_next < info.q_min) | (q_next > info.q_max))
 
         parts: dict[str, Callable[[], object]] = {
-            "driver.read (PyBullet link pose + camera + solvePnP)": drv.read,
-            "driver.eJe (DH kinematics)": lambda: drv.eJe(q),
+            "driver.read (float64 pose and eJe + camera + solvePnP)": drv.read,
+            "driver.eJe (of the q just read)": lambda: drv.eJe(q),
             "controller.step (fast path)": lambda: fast.step(obs.s, obs.Z, obs.cMo, eJe),
             "controller.step (reference)": lambda: ref.step(obs.s, obs.Z, obs.cMo, eJe),
             "metrics.observe_pose": lambda: acc.observe_pose(obs.cMo_true),
@@ -292,7 +292,7 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
             "safety.limit (Supervisor)": lambda: guard.limit(out.qdot, obs),
             "safety.begin (Supervisor)": lambda: guard.begin(0),
             "loop joint-limit look-ahead": limit_check,
-            "driver.write (6 resetJointState)": lambda: _write_back(drv, q, zero),
+            "driver.write (q + q_dot dt)": lambda: _write_back(drv, q, zero),
         }
         return {name: measure(fn, max(3, repeat // 2), 0.03)["median"] * 1e6 for name, fn in parts.items()}
     finally:

@@ -89,6 +89,14 @@ class DHChain:
         ~6x cheaper than the same algebra on 3-vectors in NumPy (``fJe`` is the
         readable version; a test checks both against finite differences).
         """
+        return self.fMe_eJe(q)[1]
+
+    def fMe_eJe(self, q: Array) -> tuple[Array, Array]:
+        """fMe(q) and eJe(q) from one pass over the joints (the simulator needs both each step)."""
+        return _pose_and_jacobian(*self._walk(q), self.tool)
+
+    def _walk(self, q: Array) -> tuple[tuple[float, ...], tuple[float, float, float], list[tuple[float, ...]]]:
+        """Last joint frame (R row-major, p) and each joint's (z, origin), on Python floats."""
         b = self.base
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(v) for v in b[:3, :3].reshape(-1))
         px, py, pz = float(b[0, 3]), float(b[1, 3]), float(b[2, 3])
@@ -111,28 +119,8 @@ class DHChain:
             r00, r01, r02 = r00 * ct + r01 * st, r00 * yx + r01 * yy + r02 * sa, r00 * zx + r01 * zy + r02 * ca
             r10, r11, r12 = r10 * ct + r11 * st, r10 * yx + r11 * yy + r12 * sa, r10 * zx + r11 * zy + r12 * ca
             r20, r21, r22 = r20 * ct + r21 * st, r20 * yx + r21 * yy + r22 * sa, r20 * zx + r21 * zy + r22 * ca
-        R = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]])
-        Re = R @ self.tool[:3, :3]
-        pe = np.array([px, py, pz]) + R @ self.tool[:3, 3]
-        ex, ey, ez = float(pe[0]), float(pe[1]), float(pe[2])
-        # Base-frame columns [z_i x (p_e - p_i); z_i], then one product with eRf = Re^T.
-        fJ = np.array(
-            [
-                (
-                    zy * (ez - qz) - zz * (ey - qy),
-                    zz * (ex - qx) - zx * (ez - qz),
-                    zx * (ey - qy) - zy * (ex - qx),
-                    zx,
-                    zy,
-                    zz,
-                )
-                for zx, zy, zz, qx, qy, qz in cols
-            ]
-        )
-        J = np.empty((6, self.n))
-        J[:3] = Re.T @ fJ[:, :3].T
-        J[3:] = Re.T @ fJ[:, 3:].T
-        return J
+        return (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz), cols
+
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> Array:
@@ -223,6 +211,13 @@ class URDFChain:
 
     def eJe(self, q: Array) -> Array:
         """Jacobian in the end-effector frame, (22); on Python floats like :meth:`DHChain.eJe`."""
+        return self.fMe_eJe(q)[1]
+
+    def fMe_eJe(self, q: Array) -> tuple[Array, Array]:
+        """fMe(q) and eJe(q) from one pass over the joints."""
+        return _pose_and_jacobian(*self._walk(q), self.tool)
+
+    def _walk(self, q: Array) -> tuple[tuple[float, ...], tuple[float, float, float], list[tuple[float, ...]]]:
         b = self.base
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(v) for v in b[:3, :3].reshape(-1))
         px, py, pz = float(b[0, 3]), float(b[1, 3]), float(b[2, 3])
@@ -257,27 +252,39 @@ class URDFChain:
             r00, r01 = r00 * c + r01 * s, -r00 * s + r01 * c
             r10, r11 = r10 * c + r11 * s, -r10 * s + r11 * c
             r20, r21 = r20 * c + r21 * s, -r20 * s + r21 * c
-        R = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]])
-        Re = R @ self.tool[:3, :3]
-        pe = np.array([px, py, pz]) + R @ self.tool[:3, 3]
-        ex, ey, ez = float(pe[0]), float(pe[1]), float(pe[2])
-        fJ = np.array(
-            [
-                (
-                    zy * (ez - qz) - zz * (ey - qy),
-                    zz * (ex - qx) - zx * (ez - qz),
-                    zx * (ey - qy) - zy * (ex - qx),
-                    zx,
-                    zy,
-                    zz,
-                )
-                for zx, zy, zz, qx, qy, qz in cols
-            ]
-        )
-        J = np.empty((6, self.n))
-        J[:3] = Re.T @ fJ[:, :3].T
-        J[3:] = Re.T @ fJ[:, 3:].T
-        return J
+        return (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz), cols
+
+
+
+def _pose_and_jacobian(
+    R9: tuple[float, ...], p: tuple[float, float, float], cols: list[tuple[float, ...]], tool: Array
+) -> tuple[Array, Array]:
+    """fMe = [R p] tool and eJe = [[eRf, 0], [0, eRf]] [z_i x (p_e - p_i); z_i] (22)."""
+    T = np.empty((4, 4))
+    T[0] = (R9[0], R9[1], R9[2], p[0])
+    T[1] = (R9[3], R9[4], R9[5], p[1])
+    T[2] = (R9[6], R9[7], R9[8], p[2])
+    T[3] = (0.0, 0.0, 0.0, 1.0)
+    fMe = T @ tool
+    ex, ey, ez = float(fMe[0, 3]), float(fMe[1, 3]), float(fMe[2, 3])
+    fJ = np.array(
+        [
+            (
+                zy * (ez - qz) - zz * (ey - qy),
+                zz * (ex - qx) - zx * (ez - qz),
+                zx * (ey - qy) - zy * (ex - qx),
+                zx,
+                zy,
+                zz,
+            )
+            for zx, zy, zz, qx, qy, qz in cols
+        ]
+    )
+    eRf = fMe[:3, :3].T
+    J = np.empty((6, len(cols)))
+    J[:3] = eRf @ fJ[:, :3].T
+    J[3:] = eRf @ fJ[:, 3:].T
+    return fMe, J
 
 
 #: What a kinematic model's chain offers (both chain kinds above).

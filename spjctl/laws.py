@@ -220,6 +220,9 @@ def spj(
     """
     J = switched_part_jacobian(L_s, L_star, cVe, J_p)
     u, rank, cond = pinv_solve(J, e)
+    # A joint outside J_p's support has a zero column, so J^+ has a zero row there; LAPACK's
+    # SVD can leave ~1e-17 in it (measured on a Jaco-2 state): keep those joints exactly still.
+    u[~J.any(axis=0)] = 0.0
     tie = False
     if tie_kappa > 0.0 and tie_joint >= 0:
         a = J[:, tie_joint]

@@ -52,10 +52,16 @@ def test_exact_180_lasts_no_longer_in_rfm_than_179() -> None:
     assert r180.metrics.rfm_iterations <= r179.metrics.rfm_iterations
 
 
-def test_without_tie_break_180_is_stuck() -> None:
-    r = run("default.yaml", "controller.tie_break.kappa=0", "loop.max_iterations=300")
-    assert r.reason == "budget"
-    assert r.metrics.max_qdot_cmd < 1e-9
+def test_without_tie_break_180_leaves_by_round_off_only() -> None:
+    """kappa = 0: the first commands are round-off (the float64 model keeps them: issue 13.1), grow, and the
+    run converges, later than with the tie break (SPEC section 5's C++ reference: 231 (141))."""
+    first = run("default.yaml", "controller.tie_break.kappa=0", "loop.max_iterations=10")
+    assert first.reason == "budget" and first.metrics.max_qdot_cmd < 1e-9
+    plain = run("default.yaml", "controller.tie_break.kappa=0")
+    tied = run("default.yaml")
+    assert plain.converged and tied.converged
+    assert plain.metrics.rfm_iterations > tied.metrics.rfm_iterations + 40
+    assert plain.metrics.tie_break_iterations == 0
 
 
 @pytest.mark.parametrize("deg", [90, 140, 165, 175, 179, 180])

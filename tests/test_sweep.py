@@ -25,7 +25,7 @@ from spjctl.sweep import (
 ROOT = Path(__file__).parent.parent
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
-#: A small real sweep: exact 0 deg (already at the goal), 90 deg, exact 180 deg (ESM's equilibrium).
+#: A small real sweep: exact 0 deg (already at the goal), 90 deg, exact 180 deg (ESM's equilibrium, left by round-off).
 SMALL = ("scenario.roll_deg=0,90,180", "scenario.tilt_deg=0,5", "esm,spjesm,spjasm", ["loop.max_iterations=600"])
 
 
@@ -112,15 +112,17 @@ def test_small_sweep_outcomes_and_grid_order(small_result) -> None:
         r = cell[(law, 0.0, 0.0)]
         assert r["reason"] == "converged" and r["iterations"] == "1"
         assert cell[(law, 90.0, 0.0)]["converged"] == "1"
-    # Exact 180 deg is an equilibrium of ESM (symmetric error, ~0 command): it never converges,
-    # while the roll-first laws leave it deterministically (tie break) and converge.
+    # Exact 180 deg is an equilibrium of ESM (symmetric error, ~0 command): round-off alone pushes it
+    # off (the float64 model keeps it), growing until the command saturates (thousands of rad/s
+    # commanded), and it converges late; the roll-first laws leave it deterministically (tie break).
     esm180 = cell[("esm", 180.0, 0.0)]
-    assert esm180["reason"] == "budget" and float(esm180["max_qdot_cmd"]) < 1e-6
+    assert esm180["reason"] == "converged" and float(esm180["max_qdot_cmd"]) > 100.0
+    assert int(esm180["iterations"]) > int(cell[("esm", 90.0, 0.0)]["iterations"])
     for law in ("spjesm", "spjasm"):
         r = cell[(law, 180.0, 0.0)]
         assert r["reason"] == "converged" and int(r["rfm_iterations"]) > 0 and float(r["retreat_mm"]) < 1.0
     conv = {p["law"]: p["converged"] for p in summary.per_law}
-    assert conv == {"esm": 5, "spjesm": 6, "spjasm": 6}
+    assert conv == {"esm": 6, "spjesm": 6, "spjasm": 6}
 
 
 def test_small_sweep_writes_a_png_per_law_and_metric(small_result) -> None:

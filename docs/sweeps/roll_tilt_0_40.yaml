@@ -31,6 +31,7 @@ base:
       direction: 1
     fast_path: true
   robot:
+    model: null
     joint_limits: hardware
     q0: null
     speed_limit: null
@@ -59,7 +60,9 @@ base:
     u0: null
     v0: null
     noise_px: 0.0
+    fov: ignore
     pose_source: pnp
+    depth: null
     tag_size: 0.09
     min_decision_margin: 30.0
     hold_frames: 5
@@ -71,6 +74,8 @@ base:
     threshold: 1.0e-05
     coarse_threshold: 0.01
     divergence_factor: 10.0
+    settle_factor: 2.0
+    settle_iterations: 25
     realtime: false
     deadline_factor: 2.0
   record:
@@ -79,10 +84,21 @@ base:
     path: null
     flush_period_s: 1.0
     image_every: 5
+    writer: process
   safety:
     accel_limit: null
     position_margin_deg: null
     watchdog: true
+  inject:
+    depth_scale: 1.0
+    fx: 0.0
+    fy: 0.0
+    cx: 0.0
+    cy: 0.0
+    eMc_rot_deg: 0.0
+    eMc_trans_mm: 0.0
+    latency_frames: 0
+    drop_rate: 0.0
   dry_run: false
 x:
   field: scenario.roll_deg
