@@ -1,14 +1,11 @@
 """A real camera through ``cv2.VideoCapture``, calibrated, looking for an AprilTag.
 
 ``camera.device`` is a device index ("0"), a video file or a stream URL
-(anything ``cv2.VideoCapture`` opens). Intrinsics and distortion come from an
-OpenCV calibration file (``camera.calibration``, YAML or JSON as written by
-``cv2.FileStorage`` / OpenCV's calibration sample, or the same fields as plain
-lists or ROS ``{rows, cols, data}`` mappings):
-
-    image_width, image_height, camera_matrix (3x3), distortion_coefficients (4, 5, 8, 12 or 14)
-
-(also accepted: ``K``/``cameraMatrix``, ``D``/``dist_coeffs``/``distCoeffs``, ``width``/``height``).
+(anything ``cv2.VideoCapture`` opens). Intrinsics, distortion and the lens model
+come from a calibration file (``camera.calibration``: ROS camera_info, OpenCV
+FileStorage YAML/XML/JSON including the interactive-calibration tool's layout,
+Kalibr camchain; :mod:`drivers.calibration`), corners being undistorted with the
+file's model (plumb_bob, rational_polynomial, equidistant/fisheye).
 Without a file, ``camera.px/py/u0/v0`` must all be set (no distortion). Each
 frame is searched for the tag (:mod:`drivers.apriltag`, as in the rendered
 camera: corners in s* order, SQPnP pose; no edge refinement, the lens bends
@@ -21,118 +18,22 @@ then stops with ``lost_target``).
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
-from dataclasses import dataclass
+import dataclasses
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from drivers.apriltag import TagDetector, tag_reading
+from drivers.calibration import CameraCalibration as Calibration
+from drivers.calibration import load_calibration, pinhole
+from drivers.calibration import quiet_opencv as _quiet_opencv
 from drivers.cameras import CameraReading
 from spjctl.config import ConfigError, RunConfig
 
+__all__ = ["Calibration", "OpenCvCamera", "load_calibration", "open_capture"]
+
 Array = np.ndarray
-
-FIELDS = {
-    "camera_matrix": ("camera_matrix", "cameraMatrix", "K"),
-    "distortion_coefficients": ("distortion_coefficients", "dist_coeffs", "distCoeffs", "D"),
-    "image_width": ("image_width", "width"),
-    "image_height": ("image_height", "height"),
-}
-DIST_SIZES = (4, 5, 8, 12, 14)
-
-
-@dataclass(frozen=True)
-class Calibration:
-    K: Array
-    dist: Array
-    width: int
-    height: int
-
-
-@contextlib.contextmanager
-def _quiet_opencv() -> Iterator[None]:
-    """OpenCV logs warnings to stderr on a failed open; the error line says it better."""
-    log = cv2.utils.logging
-    old = log.getLogLevel()
-    log.setLogLevel(log.LOG_LEVEL_SILENT)
-    try:
-        yield
-    finally:
-        log.setLogLevel(old)
-
-
-def _values(node: cv2.FileNode) -> Array | None:
-    """Numbers of a FileStorage node: opencv-matrix, {rows, cols, data}, a (nested) list, a scalar."""
-    if node.empty() or node.isNone():
-        return None
-    if node.isMap():
-        with contextlib.suppress(cv2.error, SystemError):
-            m = node.mat()
-            if m is not None:
-                return np.asarray(m, dtype=np.float64)
-        data = node.getNode("data")
-        if data.empty():
-            return None
-        vals = _values(data)
-        rows, cols = node.getNode("rows"), node.getNode("cols")
-        if vals is not None and not rows.empty() and not cols.empty():
-            with contextlib.suppress(ValueError):
-                return vals.reshape(int(rows.real()), int(cols.real()))
-        return vals
-    if node.isSeq():
-        items = [_values(node.at(i)) for i in range(node.size())]
-        if any(v is None for v in items):
-            return None
-        try:
-            return np.asarray(items, dtype=np.float64)
-        except ValueError:
-            return None
-    if node.isReal() or node.isInt():
-        return np.asarray(node.real(), dtype=np.float64)
-    return None
-
-
-def load_calibration(path: str | Path) -> Calibration:
-    """Read an OpenCV calibration file; a ConfigError names the file and what is wrong."""
-    p = Path(path)
-    where = f"{p}: camera.calibration"
-    if not p.is_file():
-        raise ConfigError(f"{where}: no such file")
-    try:
-        with _quiet_opencv():
-            fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-    except Exception as exc:  # cv2.error, or SystemError wrapping it
-        msg = str(exc.__cause__ or exc).strip().splitlines()[-1]
-        raise ConfigError(f"{where}: not an OpenCV YAML/JSON file ({msg})") from None
-    if not fs.isOpened():
-        raise ConfigError(f"{where}: not an OpenCV YAML/JSON file")
-    found: dict[str, Array] = {}
-    for name, aliases in FIELDS.items():
-        for a in aliases:
-            v = _values(fs.getNode(a))
-            if v is not None:
-                found[name] = v
-                break
-    fs.release()
-    missing = [n for n in FIELDS if n not in found]
-    if missing:
-        raise ConfigError(f"{where}: missing field(s): {', '.join(missing)}")
-    K = found["camera_matrix"]
-    if K.size != 9:
-        raise ConfigError(f"{where}: camera_matrix: needs 3x3 values, got {K.size}")
-    K = K.reshape(3, 3)
-    if not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0, 0, 1])):
-        raise ConfigError(f"{where}: camera_matrix: not a camera matrix [[fx,0,cx],[0,fy,cy],[0,0,1]]")
-    dist = found["distortion_coefficients"].reshape(-1)
-    if dist.size not in DIST_SIZES:
-        raise ConfigError(f"{where}: distortion_coefficients: needs 4, 5, 8, 12 or 14 values, got {dist.size}")
-    w, h = (float(found[k].reshape(-1)[0]) for k in ("image_width", "image_height"))
-    if not (w > 0 and h > 0 and w == int(w) and h == int(h)):
-        raise ConfigError(f"{where}: image_width/image_height: positive integers needed")
-    return Calibration(K, dist, int(w), int(h))
-
 
 def _calibration(cfg: RunConfig) -> Calibration:
     c = cfg.camera
@@ -142,8 +43,7 @@ def _calibration(cfg: RunConfig) -> Calibration:
     if any(v is None for v in given.values()):
         unset = ", ".join(f"camera.{k}" for k, v in given.items() if v is None)
         raise ConfigError(f"camera.calibration: needed for camera.kind opencv (or set {unset}; no distortion then)")
-    K = np.array([[c.px, 0.0, c.u0], [0.0, c.py, c.v0], [0.0, 0.0, 1.0]])
-    return Calibration(K, np.zeros(5), c.width, c.height)
+    return pinhole(c.px, c.py, c.u0, c.v0, c.width, c.height)
 
 
 def open_capture(device: int | str) -> cv2.VideoCapture:
@@ -204,7 +104,15 @@ class OpenCvCamera:
             return self._invalid(
                 f"frame_size {w}x{h} differs from the calibration's {self.calib.width}x{self.calib.height}"
             )
-        return tag_reading(self.detector.detect(gray), self.points_o, self.calib.K, self.calib.dist, gray)
+        det = self.detector.detect(gray)
+        if det.corners_px is None:
+            return tag_reading(det, self.points_o, self.calib.K, None, gray)
+        # Undistort with the file's lens model (plumb_bob / rational / equidistant), then a
+        # pin-hole camera K sees the ideal corners; the reading keeps the detected pixels.
+        ideal = dataclasses.replace(det, corners_px=self.calib.undistort_px(det.corners_px))
+        reading = tag_reading(ideal, self.points_o, self.calib.K, None, gray)
+        reading.corners_px = det.corners_px
+        return reading
 
     def close(self) -> None:
         self.cap.release()

@@ -77,7 +77,7 @@ def test_calibration_bad_values_and_files(tmp_path: Path) -> None:
         load_calibration(tmp_path / "nope.yaml")
     g = tmp_path / "garbage.yaml"
     g.write_text("camera_matrix: [1, 2\n  foo: }")
-    with pytest.raises(ConfigError, match="not an OpenCV YAML/JSON file"):
+    with pytest.raises(ConfigError, match="not an OpenCV YAML/XML/JSON file"):
         load_calibration(g)
 
 
