@@ -381,6 +381,41 @@ def bench_episode(repeat: int) -> dict[str, Any]:
     }
 
 
+def _writer_side_us(cfg: RunConfig, info: Any, path: Path, repeat: int) -> float:
+    """The writer process's work per iteration (unpack, JSON, MCAP writer, zstd, file), on the
+    rows of one recorded 180 deg run, timed alone: it runs on another core than the loop, and
+    must stay below a loop iteration to keep up."""
+    from spjctl.driver import make_driver
+    from spjctl.loop import run_loop
+    from spjctl.record import recorder, writer
+
+    rows: list[Any] = []
+
+    class Capture(recorder.McapRecorder):
+        def _drain(self, *tail: tuple[Any, ...]) -> None:
+            pending, self._pending = self._pending, []
+            rows.extend(self._row(r) for r in pending)
+
+    drv = make_driver(cfg)
+    try:
+        run_loop(cfg, drv, Capture(path, cfg.model_copy(update={"record": cfg.record.model_copy(update={
+            "writer": "inline"})}), info))
+    finally:
+        drv.close()
+    packed = writer._pack(rows)
+
+    def one() -> float:
+        lw = writer._LogWriter(path, cfg.controller.law, {})
+        t0 = time.perf_counter()
+        finite = writer._all_finite(packed[1], packed[2])
+        for head, arrays in writer._unpack(*packed):
+            lw.row(head, arrays, finite)
+        lw.finish()
+        return (time.perf_counter() - t0) / len(rows)
+
+    return measure_runs(one, max(repeat, 5))["median"] * 1e6
+
+
 def bench_recording(repeat: int) -> dict[str, Any]:
     """Recording overhead per iteration: McapRecorder vs NullSink on the same 180 deg loop."""
     from spjctl.record import McapRecorder
@@ -423,6 +458,7 @@ def bench_recording(repeat: int) -> dict[str, Any]:
             diffs.append(b - (a + c) / 2)
         size = path.stat().st_size
         oc = measure_runs(open_close, repeat)
+        writer_us = _writer_side_us(cfg, drv_info, Path(tmp) / "writer.mcap", repeat)
     n_med, r_med = statistics.median(nulls), statistics.median(recs)
     over = statistics.median(diffs)
     return {
@@ -431,6 +467,7 @@ def bench_recording(repeat: int) -> dict[str, Any]:
         "overhead_us": over * 1e6,
         "overhead_fraction": over / n_med,
         "open_close_ms": oc["median"] * 1e3,
+        "writer_process_us": writer_us,
         "log_bytes": size,
         "repeats": repeat,
     }
@@ -708,6 +745,10 @@ def render(result: dict[str, Any]) -> list[Any]:
             f"< 10 % {_mark(ok)}",
         )
         t.add_row("  recorder open + finalize", f"{rc['open_close_ms']:.1f} ms", "")
+        if "writer_process_us" in rc:
+            w_us, it_us = rc["writer_process_us"], rc["iteration_null_us"]
+            t.add_row("  writer process per iteration (foxglove-sdk MCAP writer)", f"{w_us:.0f} µs",
+                      f"< {it_us:.0f} µs, keeps up {_mark(w_us < it_us)}")
     if "replay" in result:
         rp = result["replay"]
         t.add_row("replay (incl. reading the log)", f"{rp['iterations_per_s']:.0f} it/s", "")

@@ -106,11 +106,14 @@ def replay(path: str | Path, tolerance: float = 0.0) -> ReplayReport:
         q = np.asarray(o["q"], dtype=np.float64)
         eJe = _mat(o["eJe"], (6, q.size))
         s = _mat(o["s"], (-1, 2))
-        out = ctrl.step(s, np.asarray(o["Z"], dtype=np.float64), _mat(o["cMo"], (4, 4)), eJe)
-        rec = np.asarray(c["qdot_cmd"], dtype=np.float64)
-        d = float(np.max(np.abs(out.qdot - rec))) if rec.size else 0.0
-        if not np.isfinite(d):
-            d = 0.0 if np.array_equal(out.qdot, rec, equal_nan=True) else float("inf")
+        out = ctrl.step(s, np.asarray(o["Z"], dtype=np.float64), _mat(o.get("cMo"), (4, 4)), eJe)
+        if c.get("qdot_cmd") is None:  # version 2 leaves a non-finite command out of the log
+            d = 0.0 if not np.isfinite(out.qdot).all() else float("inf")
+        else:
+            rec = np.asarray(c["qdot_cmd"], dtype=np.float64)
+            d = float(np.max(np.abs(out.qdot - rec))) if rec.size else 0.0
+            if not np.isfinite(d):
+                d = 0.0 if np.array_equal(out.qdot, rec, equal_nan=True) else float("inf")
         steps += 1
         max_diff = max(max_diff, d)
         if first is None and d > tolerance:

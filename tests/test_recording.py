@@ -212,3 +212,66 @@ def test_replay_detects_tampered_command(log180: tuple[Path, int], tmp_path: Pat
     assert rep.first_mismatch == 40 and rep.max_diff == pytest.approx(1e-9, rel=1e-3)
     # a tolerance above the change accepts it
     assert runner.invoke(app, ["replay", str(bad), "--tolerance", "1e-8"]).exit_code == 0
+
+
+V1_LOG = Path(__file__).parent / "data" / "v1_spjasm_180.mcap"
+
+
+def test_a_version_1_log_still_reads_and_replays() -> None:
+    """The fixture was written by spjctl's first log format (unions, null for None)."""
+    data = read_log(V1_LOG)
+    assert data.schema_version == 1 and data.complete and not data.problems
+    r = replay(V1_LOG, golden.GOLDEN_TOLERANCE)
+    assert r.ok and r.steps == 176
+    res = runner.invoke(app, ["info", str(V1_LOG)])
+    assert res.exit_code == 0, res.output
+
+
+def test_version_2_leaves_out_what_json_cannot_carry(tmp_path: Path) -> None:
+    """None and NaN are absent from the file (listed in ``unset``) and None again once read;
+    both writers alike (the writer process checks a whole batch at once)."""
+    import numpy as np
+
+    from spjctl.driver import DriverInfo, Observation
+    from spjctl.record import McapRecorder
+    from spjctl.sink import IterationRecord
+
+    info = DriverInfo(name="hand", n_joints=2, q_min=np.array([-1.0, -2.0]), q_max=np.array([1.0, 2.0]),
+                      qdot_max=np.array([0.5, 0.5]), eMc=np.eye(4), roll_joint=1)
+    bad = Observation(t=0.0, q=np.array([0.5, 1.0]), s=np.array([[0.1, np.nan]]), Z=np.array([1.0]), cMo=None,
+                      valid=False, reason="nan")
+    good = Observation(t=0.04, q=np.array([0.5, 1.0]), s=np.array([[0.1, 0.2]]), Z=np.array([1.0]), cMo=None)
+    for writer in ("inline", "process"):
+        cfg = load_config(None, [f"record.writer={writer}"])
+        p = tmp_path / f"{writer}.mcap"
+        with McapRecorder(p, cfg, info) as rec:
+            rec.iteration(IterationRecord(0, bad, None, None, np.zeros(2)))
+            rec.iteration(IterationRecord(1, good, None, None, np.zeros(2)))
+        with open(p, "rb") as f:
+            raw = [orjson.loads(m.data) for _, ch, m in make_reader(f).iter_messages() if ch.topic == T_OBS]
+        assert raw[0]["unset"] == ["s", "cMo", "eJe", "cMo_true"] and "s" not in raw[0], writer
+        assert raw[1]["unset"] == ["cMo", "eJe", "cMo_true"] and raw[1]["s"] == [0.1, 0.2], writer
+        obs = read_log(p).topic(T_OBS)
+        assert obs[0]["s"] is None and obs[0]["cMo"] is None and obs[1]["eJe"] is None
+        assert "unset" not in obs[0] and obs[0]["Z"] == [1.0]
+    for topic in (T_OBS, T_CTRL, T_CMD, T_EVENT):  # no null anywhere in the schemas
+        assert b'"null"' not in orjson.dumps(SCHEMAS[topic][1])
+
+
+def test_nan_in_an_event_is_left_out_and_read_back_as_none(tmp_path: Path) -> None:
+    from spjctl.driver import make_driver
+    from spjctl.record import McapRecorder
+
+    cfg = load_config(None, ["loop.max_iterations=3"])
+    drv = make_driver(cfg)
+    try:
+        with McapRecorder(tmp_path / "e.mcap", cfg, drv.info) as rec:
+            rec.event(0.5, "end", {"reason": "x", "detail": None, "metrics": {"max_cond": float("inf"), "n": 1}})
+    finally:
+        drv.close()
+    with open(tmp_path / "e.mcap", "rb") as f:
+        (msg,) = [orjson.loads(m.data) for _, ch, m in make_reader(f).iter_messages() if ch.topic == T_EVENT]
+    assert msg == {"t": 0.5, "kind": "end", "data": {"reason": "x", "metrics": {"n": 1, "unset": ["max_cond"]},
+                                                     "unset": ["detail"]}}
+    (ev,) = read_log(tmp_path / "e.mcap").topic(T_EVENT)
+    assert ev["data"] == {"reason": "x", "detail": None, "metrics": {"max_cond": None, "n": 1}}

@@ -17,7 +17,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from spjctl import __version__
-from spjctl.record.schemas import MAGIC, SCHEMA_VERSION, SCHEMAS, T_EVENT, _dumps
+from spjctl.record.schemas import MAGIC, SCHEMA_VERSION, SCHEMAS, T_EVENT, _dumps, restore
 
 
 class LogError(Exception):
@@ -139,7 +139,9 @@ def _decode(raw: list[Message], data: LogData, channels: dict[int, str], topics:
             continue
         try:
             msg = orjson.loads(r.data)
-        except orjson.JSONDecodeError:
+            if b'"unset"' in r.data:  # version 2: values JSON cannot carry were left out
+                restore(msg)
+        except (orjson.JSONDecodeError, AttributeError, TypeError):
             data.problems.append(f"{data.path}: undecodable message on {topic} at {r.log_time} ns")
             continue
         data.messages.setdefault(topic, []).append(msg)

@@ -17,8 +17,8 @@ import orjson
 
 from spjctl.config import RunConfig, config_to_dict
 from spjctl.driver import DriverInfo
-from spjctl.record.schemas import SCHEMA_VERSION, T_EVENT, T_IMAGE, _dumps, _ns, versions
-from spjctl.record.writer import _flat, _image_payload, _LogWriter, _pack, _writer_process
+from spjctl.record.schemas import SCHEMA_VERSION, T_EVENT, T_IMAGE, _dumps, _ns, clean, versions
+from spjctl.record.writer import _all_finite, _flat, _image_payload, _LogWriter, _pack, _unpack, _writer_process
 from spjctl.sink import IterationRecord
 
 
@@ -127,8 +127,11 @@ class McapRecorder:
         pending, self._pending = self._pending, []
         rows = [self._row(rec) for rec in pending]
         if self._lw is not None:
-            for head, arrays in rows:
-                self._lw.row(head, [_flat(a) for a in arrays])
+            # The writer process's own path (pack, one finiteness check, unpack): same bytes.
+            heads, sizes, blob = _pack(rows)
+            finite = _all_finite(sizes, blob)
+            for head, arrays in _unpack(heads, sizes, blob):
+                self._lw.row(head, arrays, finite)
             for op in tail:
                 self._lw.apply(op)
         elif rows or tail:
@@ -146,7 +149,7 @@ class McapRecorder:
 
     def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
         t = t if math.isfinite(t) else self._t
-        op = ("m", T_EVENT, _ns(t), _dumps({"t": t, "kind": kind, "data": data}))
+        op = ("m", T_EVENT, _ns(t), _dumps(clean({"t": t, "kind": kind, "data": data})))
         if kind == "safety_stop":  # the arm was stopped: make the reason durable at once
             self._drain(op, ("f",))
             self._last_flush = time.monotonic()

@@ -17,10 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from spjctl import __version__
 from spjctl.geometry import quaternion_from_matrix
-from spjctl.mcap_writer import LeanMcapWriter
-from spjctl.record.schemas import SCHEMAS, T_CMD, T_CTRL, T_IMAGE, T_OBS, T_TF, _dumps, _ns
+from spjctl.record.schemas import SCHEMAS, T_CMD, T_CTRL, T_IMAGE, T_OBS, T_TF, _dumps, _ns, clean
 
 
 def _tf(ns: int, parent: str, child: str, m: np.ndarray) -> dict[str, Any]:
@@ -66,58 +64,124 @@ def _image_payload(t: float, gray: np.ndarray, corners_px: np.ndarray | None) ->
 #: q, s, Z, cMo, eJe, cMo_true, qdot_cmd (None when held), qdot_applied, fMc_true, fMo_true
 #: (fMo_true only when its transform must be written).
 N_ARRAYS = 10
+_OPTIONAL_OBS = ("cMo", "eJe", "cMo_true")
+
+
+class _File:
+    """The file under the MCAP writer. foxglove-sdk's writer turns an I/O error into a
+    generic "MCAP error" (and, given a path, a full disk went unreported until close): this
+    wrapper keeps the first OSError itself, so the recorder can name it (ENOSPC, EROFS...)."""
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, "wb")
+        self.error: OSError | None = None
+
+    def write(self, data: bytes | bytearray) -> int:
+        try:
+            return self._f.write(data)
+        except OSError as exc:
+            self.error = self.error or exc
+            raise
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._f.seek(offset, whence)
+
+    def flush(self) -> None:
+        try:
+            self._f.flush()
+        except OSError as exc:
+            self.error = self.error or exc
+            raise
+
+    def close(self) -> None:
+        try:
+            self._f.close()
+        except OSError as exc:
+            self.error = self.error or exc
 
 
 class _LogWriter:
-    """The file side of a recording: the MCAP file, its channels and sequence numbers, and the
-    one encoding of an iteration row into messages. It runs in the loop's process (inline
-    writer) or in the writer process; both produce the same bytes from the same rows."""
+    """The file side of a recording: the MCAP file, its channels, and the one encoding of an
+    iteration row into messages. It runs in the loop's process (inline writer) or in the
+    writer process; both produce the same bytes from the same rows.
+
+    The MCAP writer is foxglove-sdk's (Rust): ~1.5-3 us per message against ~7-12 us for
+    the `mcap` package's Python writer on the same messages (docs/BENCHMARKS.md), chunk and
+    data-section CRCs, summary, message and chunk indexes. Sequence numbers are its own
+    (per channel, from 1); publish time = log time.
+    """
 
     def __init__(self, path: Path, law: str, meta: dict[str, dict[str, str]]) -> None:
-        self._f = open(path, "wb")
-        # The lean writer (spjctl.mcap_writer): mcap's Writer.add_message alone cost
-        # ~21 us per iteration, over the recorder's 10 % budget; the file is the same format.
-        self._w = LeanMcapWriter(self._f, chunk_size=256 * 1024, library=f"spjctl {__version__}")
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        self._f = _File(path)
+        self._ctx = foxglove.Context()  # one per file: its channels reach this file only
+        opts = MCAPWriteOptions(
+            compression=MCAPCompression.Zstd,
+            chunk_size=256 * 1024,
+            compression_level=1,  # 2x faster than 3 on these JSON chunks, ~10 % more bytes
+            compression_threads=0,  # no thread pool: one writer per core is enough
+            calculate_data_section_crc=True,
+        )
+        self._w = foxglove.open_mcap(self._f, context=self._ctx, writer_options=opts)
         self.law = law
-        self._ch: dict[str, int] = {}
+        self._ch: dict[str, Any] = {}
         for topic, (name, schema) in SCHEMAS.items():
-            sid = self._w.register_schema(name=name, encoding="jsonschema", data=_dumps(schema))
-            self._ch[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-        self._seq: dict[str, int] = dict.fromkeys(SCHEMAS, 0)
+            sch = foxglove.Schema(name=name, encoding="jsonschema", data=_dumps(schema))
+            self._ch[topic] = foxglove.Channel(topic, schema=sch, message_encoding="json", context=self._ctx)
         for name, data in meta.items():
-            self._w.add_metadata(name, data)
-        self._w.flush()
+            self._w.write_metadata(name, data)
+        self.flush()
         self._done = False
 
-    def add(self, topic: str, ns: int, payload: bytes) -> None:
-        seq = self._seq[topic]
-        self._seq[topic] = seq + 1
-        self._w.add_message(self._ch[topic], log_time=ns, data=payload, publish_time=ns, sequence=seq)
+    def check(self) -> None:
+        """Raise the I/O error the file met, if any (the SDK's log() does not raise)."""
+        if self._f.error is not None:
+            e = self._f.error
+            raise OSError(e.errno, e.strerror or str(e))
 
-    def row(self, head: tuple[Any, ...], a: list[Any]) -> None:
+    def flush(self) -> None:
+        try:
+            self._w.flush()
+        except RuntimeError:
+            self.check()
+            raise
+        self.check()
+
+    def add(self, topic: str, ns: int, payload: bytes) -> None:
+        self._ch[topic].log(payload, log_time=ns)
+
+    def row(self, head: tuple[Any, ...], a: list[Any], finite: bool = False) -> None:
         """Messages of one iteration: ``head`` = (k, t, valid, reason, out, image), ``a`` the
         :data:`N_ARRAYS` flat arrays; ``out`` = (sigma, mode, lam, delta, err_norm, err_inf,
-        cond, rank, tie_break) of the control law (10)/(19), or None when the step held."""
+        cond, rank, tie_break) of the control law (10)/(19), or None when the step held.
+        ``finite``: the caller checked that every array is finite (the writer process checks
+        a whole batch at once), so only None values need leaving out."""
         k, t, valid, reason, out, image = head
         ns = _ns(t)
-        self.add(
-            T_OBS,
-            ns,
-            _dumps(
-                {
-                    "k": k,
-                    "t": t,
-                    "q": a[0],
-                    "s": a[1],
-                    "Z": a[2],
-                    "cMo": a[3],
-                    "valid": valid,
-                    "reason": reason,
-                    "eJe": a[4],
-                    "cMo_true": a[5],
-                }
-            ),
-        )
+        obs = {
+            "k": k,
+            "t": t,
+            "q": a[0],
+            "s": a[1],
+            "Z": a[2],
+            "cMo": a[3],
+            "valid": valid,
+            "reason": reason,
+            "eJe": a[4],
+            "cMo_true": a[5],
+        }
+        finite = finite and math.isfinite(t)
+        if finite:
+            unset = [key for key in _OPTIONAL_OBS if obs[key] is None]
+            if unset:
+                for key in unset:
+                    del obs[key]
+                obs["unset"] = unset
+        else:
+            obs = clean(obs)
+        self.add(T_OBS, ns, _dumps(obs))
         if out is None:
             ctrl: dict[str, Any] = {"k": k, "t": t, "law": self.law, "held": True}
             cmd = np.zeros_like(a[7])
@@ -139,9 +203,10 @@ class _LogWriter:
                 "held": False,
             }
             cmd = a[6]
-        self.add(T_CTRL, ns, _dumps(ctrl))
-        self.add(T_CMD, ns, _dumps({"k": k, "t": t, "qdot_cmd": cmd, "qdot_applied": a[7]}))
-        if a[8] is not None:
+        self.add(T_CTRL, ns, _dumps(clean(ctrl)))
+        cmd_msg = {"k": k, "t": t, "qdot_cmd": cmd, "qdot_applied": a[7]}
+        self.add(T_CMD, ns, _dumps(cmd_msg if finite else clean(cmd_msg)))
+        if a[8] is not None and np.isfinite(a[8]).all():  # foxglove.FrameTransform has no "unset"
             tfs = [_tf(ns, "world", "camera", a[8])]
             if a[9] is not None:
                 tfs.append(_tf(ns, "world", "target", a[9]))
@@ -154,7 +219,7 @@ class _LogWriter:
         if op[0] == "m":
             self.add(op[1], op[2], op[3])
         elif op[0] == "f":
-            self._w.flush()
+            self.flush()
         elif op[0] == "c":
             self.finish()
 
@@ -163,9 +228,16 @@ class _LogWriter:
             return
         self._done = True
         try:
-            self._w.finish()
+            try:
+                self._w.close()
+            except RuntimeError:
+                self.check()
+                raise
+            for ch in self._ch.values():
+                ch.close()
         finally:
             self._f.close()
+        self.check()
 
 
 _F64 = np.dtype(np.float64)
@@ -189,6 +261,13 @@ def _pack(rows: list[tuple[tuple[Any, ...], tuple[Any, ...]]]) -> tuple[list[Any
             else:
                 sizes.append(a.ravel())
     return heads, sizes, b"".join(parts)
+
+
+def _all_finite(sizes: list[Any], blob: bytes) -> bool:
+    """Whether every float of a packed batch is finite (one pass over the whole buffer)."""
+    if not np.isfinite(np.frombuffer(blob, dtype=np.float64)).all():
+        return False
+    return all(n.__class__ is int or n.dtype.kind != "f" or np.isfinite(n).all() for n in sizes)
 
 
 def _unpack(heads: list[Any], sizes: list[Any], blob: bytes) -> Any:
@@ -308,8 +387,9 @@ def _serve(rx: Any, tx: Any) -> None:
                 closing = any(op[0] == "c" for op in tail)
                 w = writers.get(rid)
                 if w is not None:
+                    finite = _all_finite(sizes, blob)
                     for head, arrays in _unpack(heads, sizes, blob):
-                        w.row(head, arrays)
+                        w.row(head, arrays, finite)
                     for op in tail:
                         w.apply(op)
         except Exception as exc:
