@@ -77,9 +77,14 @@ def solve_pnp(
     """
     obj = np.asarray(points_o, dtype=np.float64)
     img = np.asarray(uv, dtype=np.float64)
+    if not math.isfinite(float(img.sum())):  # NaN/Inf corners make OpenCV assert, not fail
+        return None
     first = PNP_METHODS[method]
     for flag in (first, *(f for f in PNP_METHODS.values() if f != first)):
-        ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flag)
+        try:
+            ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flag)
+        except cv2.error:  # degenerate points (all equal, collinear): this solver cannot
+            continue
         # One scalar test instead of two np.all(np.isfinite) (~10 us on the hot path).
         if ok and math.isfinite(float(rvec.sum() + tvec.sum())):
             R, _ = cv2.Rodrigues(rvec)

@@ -100,10 +100,12 @@ def run_loop(
     settle = settle_threshold(cfg, info.feature_noise)
     streak = 0  # consecutive iterations below the settle threshold
     guard = Supervisor(cfg, driver, sink)
+    n_points = len(target.points_o)
     try:
         for k in range(lp.max_iterations):
             guard.begin(k)  # fixed rate (real time or a driver's clock) and the deadline
             obs = driver.read()
+            guard.check_feedback(obs, n_points)  # finite, plausible joints; all points or none
             acc.observe_pose(obs.cMo_true if obs.cMo_true is not None else obs.cMo)
             if not obs.valid:
                 if obs.reason == "point_behind_camera":

@@ -10,10 +10,22 @@ stopped, so the loop never talks to a driver's ``write``/``stop`` directly:
   (the change is scaled as a whole), and it does not drive a joint into the
   margin before its position limit;
 * the observation it answers is finite with every depth Z > 0;
+* joint feedback is plausible (:meth:`Supervisor.check_feedback`): finite, one
+  value per joint, and no joint moved between two readings faster than
+  ``safety.feedback_speed_factor`` x the larger of its speed limit and the
+  command in effect (a 30 deg jump in one 40 ms period is 13 rad/s: a sensor,
+  unwrapping or transport fault, not motion); a camera measurement that
+  claims to be valid has all of its points (a tag seen with 3 of 4 corners is
+  not a measurement);
 * a moving arm is never left with a command older than the deadline
   ``loop.deadline_factor x loop.dt`` (checked at every iteration and before
   every command; in real time a watchdog thread also sends the stop while the
   loop is stuck inside a call);
+* no command reaches the arm after the stop: driver calls are serialized (one
+  lock around ``write`` and ``stop``), so a stop decided while a command is on
+  its way is sent after that command returns, and every later command is
+  refused; a stop that fails is retried (``safety.stop_attempts``) and the log
+  says how many attempts it took;
 * the stop command is sent exactly once when the run ends, whatever ended it
   (convergence, a named failure, an exception, Ctrl-C, SIGTERM), while
   SIGINT/SIGTERM are deferred, and it is recorded as a ``safety_stop`` event
@@ -57,6 +69,9 @@ SAFETY_REASONS = {
     "connection_lost": "the connection to the robot was lost",
     "actuator_count_mismatch": "the robot's joint count differs from the kinematic model's",
     "robot_error": "the robot refused a command (other server error)",
+    "feedback_nan": "a joint reading was NaN, Inf or of the wrong length",
+    "feedback_jump": "a joint reading implies a speed far above the arm's limit",
+    "partial_detection": "a valid camera measurement lacks some of the target's points",
 }
 
 
@@ -139,6 +154,19 @@ class Supervisor:
         self.deadline = cfg.loop.deadline_factor * self.dt
         self.rate = RateKeeper(clock, self.dt, self.deadline) if clock is not None else None
         self.prev = np.zeros(self.n)  # last command sent (or, dry run, that would have been)
+        # Feedback plausibility: against the driver's speed limits or the command in effect.
+        self.v_feedback = np.asarray(info.qdot_max, dtype=np.float64)
+        self.feedback_factor = sc.feedback_speed_factor
+        self.feedback_tol = math.radians(sc.feedback_tolerance_deg)
+        self._q_prev: Array | None = None
+        self._t_prev = 0.0
+        self._v_prev = np.zeros(self.n)  # the command in effect before the previous reading
+        self.stop_attempts = sc.stop_attempts
+        # One driver call at a time: write() and stop() never overlap, so a stop decided
+        # while a command is on its way follows that command to the arm.
+        self._io = threading.Lock()
+        self._io_wait = max(2.0 * self.deadline, 0.5)  # longest a stop waits for an in-flight call
+        self._stop_raced = False  # the stop could not wait: it may have overtaken a command
         self.commands_sent = 0
         self.scaled_speed = 0  # commands scaled by the speed limit
         self.scaled_accel = 0  # commands scaled by the acceleration limit
@@ -162,6 +190,44 @@ class Supervisor:
         if self.rate is not None:
             self.rate.tick()
         self._check(f"at the start of iteration {k}")
+
+    def check_feedback(self, obs: Observation, n_points: int) -> None:
+        """Refuse an implausible reading (raises SafetyStop) before anything uses it."""
+        q = np.asarray(obs.q, dtype=np.float64)
+        if q.shape != (self.n,) or not np.all(np.isfinite(q)):
+            raise SafetyStop(
+                "feedback_nan",
+                f"joint feedback {np.array2string(q.ravel()[:12], precision=4)} "
+                f"(expected {self.n} finite values)",
+            )
+        t = float(obs.t) if obs.t is not None and math.isfinite(obs.t) else math.nan
+        if self._q_prev is not None:
+            span = t - self._t_prev if math.isfinite(t) and math.isfinite(self._t_prev) else math.nan
+            span = max(span, self.dt) if math.isfinite(span) else self.dt
+            dq = np.abs(q - self._q_prev)
+            # The command sent since the last reading, or the one before it (an arm decelerates).
+            v_ref = np.maximum(self.v_feedback, np.maximum(np.abs(self.prev), np.abs(self._v_prev)))
+            bound = self.feedback_factor * v_ref * span + self.feedback_tol
+            bad = np.flatnonzero(dq > bound)
+            if bad.size:
+                j = int(bad[int(np.argmax(dq[bad] / bound[bad]))])
+                raise SafetyStop(
+                    "feedback_jump",
+                    f"joint {j + 1} moved {math.degrees(dq[j]):.2f} deg in {span * 1e3:.0f} ms "
+                    f"({dq[j] / span:.3g} rad/s; plausible at most {self.feedback_factor:g} x "
+                    f"{v_ref[j]:.3g} rad/s + {math.degrees(self.feedback_tol):g} deg)",
+                )
+        self._q_prev, self._t_prev = q, t
+        self._v_prev = self.prev.copy()
+        if obs.valid and obs.s is not None:
+            s = np.asarray(obs.s)
+            z = None if obs.Z is None else np.asarray(obs.Z)
+            if s.shape != (n_points, 2) or (z is not None and z.shape != (n_points,)):
+                got = s.shape[0] if s.ndim == 2 else s.size
+                raise SafetyStop(
+                    "partial_detection",
+                    f"the camera reported {got} of the target's {n_points} points as a valid measurement",
+                )
 
     def limit(self, qdot: Array, obs: Observation) -> Array:
         """The command as it will be sent: checked and limited (raises SafetyStop)."""
@@ -205,23 +271,26 @@ class Supervisor:
         if self.dry_run:
             self.prev = qdot
             return
-        with self._lock:
-            if self._trip is not None or self._stop_sent:
-                raise SafetyStop(*(self._trip or ("deadline", "the arm was already stopped")))
-            self._in_flight = True
-        try:
-            self.driver.write(qdot)
-        finally:
+        with self._io:  # held across the check and the call: no stop can slip in between
             with self._lock:
-                self._in_flight = False
-                tripped = self._trip is not None
-                if not tripped:
-                    self._moving = bool(np.any(qdot != 0.0))
-                    self._last_send = self._now()
+                if self._trip is not None or self._stop_sent:
+                    raise SafetyStop(*(self._trip or ("deadline", "the arm was already stopped")))
+                self._in_flight = True
+            try:
+                self.driver.write(qdot)
+            finally:
+                with self._lock:
+                    self._in_flight = False
+                    tripped = self._trip is not None
+                    raced = self._stop_raced
+                    if not tripped:
+                        self._moving = bool(np.any(qdot != 0.0))
+                        self._last_send = self._now()
         if tripped:
-            # The watchdog stopped the arm while this command was on its way: it may
-            # have arrived after that stop, so stop again (the only second Stop()).
-            self._send_stop("loop (a command was in flight during the watchdog stop)", force=True)
+            if raced:
+                # The watchdog could not wait for this (hung) call and stopped the arm
+                # meanwhile: the command may have landed after that stop. Stop again.
+                self._send_stop("loop (a command was in flight during the watchdog stop)", force=True)
             raise SafetyStop(*self._trip)  # type: ignore[misc]
         self.prev = qdot
         self.commands_sent += 1
@@ -309,14 +378,34 @@ class Supervisor:
         with self._lock:
             if self._stop_sent and not force:
                 return
-            self._stop_sent = True
+            self._stop_sent = True  # from here on send() refuses every command
             self._moving = False
-        result: dict[str, Any] = {"stop_sent_by": by, "stop_delivered": True}
+        # Wait for a command on its way (bounded: per-period calls time out at the deadline).
+        got_io = self._io.acquire(timeout=self._io_wait)
+        if not got_io:
+            with self._lock:
+                self._stop_raced = True
+        result: dict[str, Any] = {"stop_sent_by": by, "stop_delivered": False}
+        errors: list[str] = []
+        attempt = 0
         try:
-            self.driver.stop()
-        except Exception as exc:  # the arm may still move: say so, loudly, in the log
-            result["stop_delivered"] = False
-            result["stop_error"] = f"{type(exc).__name__}: {exc}"
+            while attempt < self.stop_attempts:
+                attempt += 1
+                try:
+                    self.driver.stop()
+                except Exception as exc:  # the arm may still move: try again, and say so in the log
+                    errors.append(f"{type(exc).__name__}: {exc}"[:300])
+                    continue
+                result["stop_delivered"] = True
+                break
+        finally:
+            if got_io:
+                self._io.release()
+        result["stop_attempts"] = attempt
+        result["stop_retried"] = attempt > 1
+        if errors:
+            result["stop_error"] = errors[-1]
+            result["stop_errors"] = errors
         if force:
             result["stops"] = 2
         self._stop_result.update(result)
