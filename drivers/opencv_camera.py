@@ -19,6 +19,9 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -46,8 +49,24 @@ def _calibration(cfg: RunConfig) -> Calibration:
     return pinhole(c.px, c.py, c.u0, c.v0, c.width, c.height)
 
 
-def open_capture(device: int | str) -> cv2.VideoCapture:
-    """cv2.VideoCapture on an index, a file or a URL; ConfigError when it cannot be opened."""
+@contextlib.contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """FFmpeg (inside cv2) writes its network errors to fd 2: the error line says it better."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def open_capture(device: int | str, what: str = "") -> cv2.VideoCapture:
+    """cv2.VideoCapture on an index, a file or a URL; ConfigError when it cannot be opened.
+
+    ``what`` names the source in the error (e.g. the Gen3 vision module's colour stream)."""
     dev = str(device).strip()
     with _quiet_opencv():
         if dev.isdigit():
@@ -57,8 +76,14 @@ def open_capture(device: int | str) -> cv2.VideoCapture:
                     f"camera.device: no camera at index {dev} (cv2.VideoCapture could not open /dev/video{dev})"
                 )
         elif "://" in dev:
-            cap = cv2.VideoCapture(dev, cv2.CAP_ANY, [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, 5000])
+            with _quiet_stderr():
+                cap = cv2.VideoCapture(dev, cv2.CAP_ANY, [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, 5000])
             if not cap.isOpened():
+                if what:
+                    raise ConfigError(
+                        f"camera.device: cannot open {what} {dev} within 5 s (is the arm on and reachable, "
+                        f"the vision module present, its colour stream on? or set camera.device)"
+                    )
                 raise ConfigError(f"camera.device: cannot open the stream {dev}")
         else:
             if not Path(dev).is_file():
@@ -74,7 +99,16 @@ def open_capture(device: int | str) -> cv2.VideoCapture:
 class OpenCvCamera:
     """Features of the tag's 4 corners from a cv2.VideoCapture source."""
 
-    def __init__(self, cfg: RunConfig, points_o: Array) -> None:
+    def __init__(
+        self,
+        cfg: RunConfig,
+        points_o: Array,
+        calib: Calibration | None = None,
+        device: int | str | None = None,
+        what: str = "",
+    ) -> None:
+        """``calib``/``device`` replace camera.calibration/camera.device (e.g. a Gen3's VisionConfig
+        intrinsics and vision stream); ``what`` names the source in errors."""
         c = cfg.camera
         half = float(np.max(np.abs(points_o[:, :2])))
         if abs(2.0 * half - c.tag_size) > 1e-9:
@@ -82,10 +116,10 @@ class OpenCvCamera:
                 f"camera.tag_size: {c.tag_size} m but target.half_size is {half} m: the tag's corners are the "
                 f"target points (set target.half_size: {c.tag_size / 2:g})"
             )
-        self.calib = _calibration(cfg)
+        self.calib = calib if calib is not None else _calibration(cfg)
         self.points_o = points_o
+        self.cap = open_capture(c.device if device is None else device, what)
         self.detector = TagDetector(c.min_decision_margin)
-        self.cap = open_capture(c.device)
         self.frames = 0
 
     def _invalid(self, reason: str, image: Array | None = None, corners: Array | None = None) -> CameraReading:

@@ -369,3 +369,46 @@ def test_actuator_count_mismatch_is_named(tmp_path: Path) -> None:
     assert r.returncode == 2
     line = one_line(r.stderr)
     assert "6 actuators" in line and "7 joints" in line and "57" in line
+
+
+# -- Kinova's limit tables, as the Kortex drivers apply them -------------------------------------
+INF = math.inf
+#: Transcribed by hand: Gen3 joint_limits.yaml (0.8727 rad/s every joint) and gen3_macro.xacro's
+#: limited joints (+-2.24, +-2.57, +-2.09 rad; the others continuous); Jaco-2 j2s7s300 (SPEC section 3:
+#: J2 47-313 deg, J4 30-330 deg, J6 65-295 deg; 36 deg/s on J1-J4, 48 deg/s on J5-J7).
+KINOVA_TABLES = {
+    "gen3": (
+        [-INF, -2.24, -INF, -2.57, -INF, -2.09, -INF],
+        [INF, 2.24, INF, 2.57, INF, 2.09, INF],
+        [0.8727] * 7,
+    ),
+    "gen3-6dof": (
+        [-INF, -2.24, -2.57, -INF, -2.09, -INF],
+        [INF, 2.24, 2.57, INF, 2.09, INF],
+        [0.8727] * 6,
+    ),
+    "jaco2": (
+        [-INF, math.radians(47), -INF, math.radians(30), -INF, math.radians(65), -INF],
+        [INF, math.radians(313), INF, math.radians(330), INF, math.radians(295), INF],
+        [math.radians(36)] * 4 + [math.radians(48)] * 3,
+    ),
+}
+
+
+@pytest.mark.parametrize("model", list(KINOVA_TABLES))
+def test_kortex_drivers_apply_kinovas_limit_tables_value_by_value(tmp_path: Path, model: str) -> None:
+    lo, hi, speed = KINOVA_TABLES[model]
+    drv = make_kortex_fake(fake_cfg(tmp_path, f"robot.model={model}"))
+    try:
+        info = drv.info
+        assert info.n_joints == len(speed) == drv.fake.n  # the fake has the model's actuator count
+        for j in range(len(speed)):
+            assert info.q_min[j] == pytest.approx(lo[j], rel=1e-12), (model, j)
+            assert info.q_max[j] == pytest.approx(hi[j], rel=1e-12), (model, j)
+            assert info.qdot_max[j] == pytest.approx(speed[j], rel=1e-12), (model, j)
+            # the fake refuses above the same limit, in deg/s (0.8727 rad/s = 50.0020 deg/s)
+            assert drv.fake.speed_limit_deg[j] == pytest.approx(math.degrees(speed[j]), rel=1e-12)
+    finally:
+        drv.close()
+    if model == "gen3":
+        assert math.degrees(0.8727) == pytest.approx(50.002, abs=1e-3)

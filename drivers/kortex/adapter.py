@@ -288,6 +288,36 @@ class KortexArm:
         self._call("SendJointSpeedsCommand", self.base.SendJointSpeedsCommand, msg, opts=self.opts)
         self.moving = bool(np.any(deg != 0.0))
 
+    def vision_intrinsics(self) -> tuple[Any, str]:
+        """(calibration, "") of the vision module's colour sensor at its active resolution, read from
+        the VisionConfig service as Kinova's example does; (None, why) when there is none to read."""
+        from drivers.calibration import CameraCalibration
+
+        api = self.api
+        if api.VisionConfigClient is None or api.DeviceManagerClient is None:
+            return None, f"{api.name} has no VisionConfig client"
+        devices = self._call("ReadAllDevices", api.DeviceManagerClient(self.router).ReadAllDevices, opts=self.slow_opts)
+        vision = [h for h in devices.device_handle if h.device_type == api.DeviceConfig_pb2.VISION]
+        if len(vision) != 1:
+            return None, f"{len(vision)} vision modules registered"
+        sensor = api.VisionConfig_pb2.SensorIdentifier()
+        sensor.sensor = api.VisionConfig_pb2.SENSOR_COLOR
+        vc = api.VisionConfigClient(self.router)
+        p = self._call("GetIntrinsicParameters", vc.GetIntrinsicParameters, sensor, vision[0].device_identifier,
+                       opts=self.slow_opts)
+        name = api.VisionConfig_pb2.Resolution.Name(p.resolution)  # e.g. RESOLUTION_1280x720
+        try:
+            w, h = (int(x) for x in name.removeprefix("RESOLUTION_").split("x"))
+        except ValueError:
+            return None, f"resolution {name}"
+        K = np.array([[p.focal_length_x, 0.0, p.principal_point_x], [0.0, p.focal_length_y, p.principal_point_y],
+                      [0.0, 0.0, 1.0]], dtype=np.float64)
+        d = p.distortion_coeffs
+        dist = np.array([d.k1, d.k2, d.p1, d.p2, d.k3], dtype=np.float64)  # OpenCV order
+        if not (np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0 and np.all(np.isfinite(dist))):
+            return None, f"implausible intrinsics {K.ravel().tolist()}"
+        return CameraCalibration(K, dist, w, h, "plumb_bob", "VisionConfig"), ""
+
     def stop(self) -> None:
         """Stop(); tried even after the session was lost (the link may be back). Sub-code 19
         (ROBOT_NOT_MOVING: the arm refuses to stop because it is still) counts as delivered."""
@@ -323,7 +353,14 @@ class KortexDriver:
     """Driver (spjctl.driver) over a Kortex arm: a kinematic model and a camera."""
 
     def __init__(
-        self, cfg: RunConfig, api: KortexApi, clock: Clock, camera_kind: str, model: RobotModel, fake: Any = None
+        self,
+        cfg: RunConfig,
+        api: KortexApi,
+        clock: Clock,
+        camera_kind: str,
+        model: RobotModel,
+        fake: Any = None,
+        default_device: str | None = None,
     ) -> None:
         self.model = model  # a RobotModel (drivers.models): chain, limits, speeds, eMc, start pose
         self.clock = clock  # the supervisor paces the loop on it (the arm runs in its time)
@@ -356,10 +393,9 @@ class KortexDriver:
 
         # Depth source only (camera.depth): estimated, the camera's own, unless desired is asked for.
         self.inject = Injector(cfg, camera_intrinsics(cfg, model.intrinsics_640), model.eMc, target)
+        self.camera: Any = None
         if camera_kind == "opencv":
-            from drivers.opencv_camera import OpenCvCamera
-
-            self.camera: Any = OpenCvCamera(cfg, target.points_o)
+            pass  # built once the arm answers: its VisionConfig service may give the intrinsics
         elif camera_kind == "analytic":
             from drivers.cameras import AnalyticCamera, camera_intrinsics
 
@@ -380,6 +416,8 @@ class KortexDriver:
             q_ref = np.asarray(cfg.robot.q0, dtype=np.float64) if cfg.robot.q0 is not None else model.q0
             raw = np.radians(self.arm.positions_deg())
             self.q = unwrap_start(raw, q_ref, lo, hi)
+            if camera_kind == "opencv":
+                self.camera = self._vision_camera(cfg, target.points_o, default_device)
         except BaseException:
             self.close()
             raise
@@ -387,6 +425,28 @@ class KortexDriver:
         self.t0 = clock.now()
         # The virtual target sits where cMo0 puts it from the start pose.
         self.fMo = self._fMc(self.q) @ target.cMo0
+
+    def _vision_camera(self, cfg: RunConfig, points_o: Array, default_device: str | None) -> Any:
+        """The OpenCV camera: ``camera.device``, else ``default_device`` (a Gen3's vision module:
+        rtsp://<robot.ip>/color); intrinsics from camera.calibration, else camera.px..v0, else the
+        arm's VisionConfig service (colour sensor, its active resolution)."""
+        from drivers.opencv_camera import OpenCvCamera
+
+        c = cfg.camera
+        device = c.device if ("device" in c.model_fields_set or default_device is None) else default_device
+        calib = None
+        what = ""
+        explicit = c.calibration or all(getattr(c, k) is not None for k in ("px", "py", "u0", "v0"))
+        if not explicit and self.arm is not None:
+            calib, why = self.arm.vision_intrinsics()
+            if calib is None:
+                raise ConfigError(
+                    f"camera.calibration: needed for camera.kind opencv: the arm at {self.arm.where} gave no "
+                    f"colour intrinsics ({why}); set camera.calibration or camera.px/py/u0/v0"
+                )
+        if device == default_device:
+            what = "the Gen3 vision module's colour stream"
+        return OpenCvCamera(cfg, points_o, calib=calib, device=device, what=what)
 
     def _fMc(self, q: Array) -> Array:
         return self.model.chain.fMe(q) @ self.model.eMc
@@ -467,4 +527,7 @@ def describe_kortex(cfg: RunConfig) -> DriverModel:
 def make_kortex(cfg: RunConfig) -> KortexDriver:
     """Entry point ``kortex``: a real arm through ``kortex_api`` (real time always)."""
     api = load_kortex_api()
-    return KortexDriver(cfg, api, MonotonicClock(), camera_kind(cfg, "opencv"), kortex_model(cfg))
+    return KortexDriver(
+        cfg, api, MonotonicClock(), camera_kind(cfg, "opencv"), kortex_model(cfg),
+        default_device=f"rtsp://{cfg.robot.ip}/color",  # the vision module's colour stream
+    )

@@ -34,6 +34,9 @@ What it reproduces (SPEC section 3):
   ``session_inactivity_timeout`` ms (the real one's keep-alive thread; here
   checked on the arm's clock at every call and while a call waits);
   ``CloseSession`` never raises (the real one swallows its errors);
+* vision module: ``DeviceManagerClient.ReadAllDevices`` lists it (``DeviceConfig_pb2.VISION``),
+  ``VisionConfigClient.GetIntrinsicParameters`` gives its colour intrinsics (the model's
+  640x480 values, no distortion), float32 as protobuf has them;
 * arm state: ``Common_pb2.ArmState`` values (``ARMSTATE_SERVOING_READY`` = 7,
   ``ARMSTATE_IN_FAULT`` = 4, ...) in ``RefreshFeedback().base.active_state``;
 * it can be told to fault, to e-stop, to stall one call (delay), to drop the
@@ -279,6 +282,50 @@ Base_pb2 = SimpleNamespace(
     LOW_LEVEL_SERVOING=LOW_LEVEL_SERVOING,
     BYPASS_SERVOING=BYPASS_SERVOING,
 )
+class SensorIdentifier:
+    def __init__(self) -> None:
+        self.sensor = 0
+
+
+class DistortionCoefficients:
+    def __init__(self, k1: float = 0.0, k2: float = 0.0, p1: float = 0.0, p2: float = 0.0, k3: float = 0.0) -> None:
+        self.k1, self.k2, self.p1, self.p2, self.k3 = (_f32(v) for v in (k1, k2, p1, p2, k3))
+
+
+class IntrinsicParameters:
+    def __init__(self, sensor: int, resolution: int, fx: float, fy: float, cx: float, cy: float,
+                 dist: DistortionCoefficients) -> None:
+        self.sensor, self.resolution = sensor, resolution
+        self.focal_length_x, self.focal_length_y = _f32(fx), _f32(fy)
+        self.principal_point_x, self.principal_point_y = _f32(cx), _f32(cy)
+        self.distortion_coeffs = dist
+
+
+class DeviceHandle:
+    def __init__(self, device_type: int, device_identifier: int) -> None:
+        self.device_type, self.device_identifier = device_type, device_identifier
+
+
+class DeviceHandles:
+    def __init__(self, handles: list[DeviceHandle]) -> None:
+        self.device_handle = handles
+
+
+# VisionConfig_pb2.Sensor / Resolution, DeviceConfig_pb2.DeviceType (the values the fake uses)
+Resolution = _Enum(
+    "Resolution",
+    {
+        "RESOLUTION_UNSPECIFIED": 0, "RESOLUTION_320x240": 1, "RESOLUTION_424x240": 2, "RESOLUTION_480x270": 3,
+        "RESOLUTION_640x480": 4, "RESOLUTION_1280x720": 5, "RESOLUTION_1920x1080": 6,
+    },
+)
+VisionConfig_pb2 = SimpleNamespace(
+    SensorIdentifier=SensorIdentifier, IntrinsicParameters=IntrinsicParameters, Resolution=Resolution,
+    SENSOR_UNSPECIFIED=0, SENSOR_COLOR=1, SENSOR_DEPTH=2, **dict(Resolution.items()),
+)
+DEVICE_BASE, DEVICE_VISION = 1, 10  # arbitrary distinct ids: the adapter compares with DeviceConfig_pb2.VISION
+DeviceConfig_pb2 = SimpleNamespace(BASE=DEVICE_BASE, VISION=DEVICE_VISION)
+
 Session_pb2 = SimpleNamespace(CreateSessionInfo=CreateSessionInfo)
 BaseCyclic_pb2 = SimpleNamespace(Feedback=Feedback)
 Errors_pb2 = SimpleNamespace(ErrorCodes=ErrorCodes, SubErrorCodes=SubErrorCodes, **dict(SubErrorCodes.items()))
@@ -335,8 +382,11 @@ class FakeKortexArm:
         delay_at_s: float | None = None,
         delay_s: float = 0.0,
         journal: str | Path | None = None,
+        vision: IntrinsicParameters | None = None,
     ) -> None:
         self.clock = clock
+        #: The vision module's colour intrinsics (VisionConfig); None = an arm without one.
+        self.vision = vision
         self.n = int(actuators) if actuators is not None else len(q0_deg)
         q0 = np.zeros(self.n)
         m = min(self.n, len(q0_deg))
@@ -618,6 +668,22 @@ class FakeKortexArm:
                 self.state = ARMSTATE_SERVOING_READY
             self._log("ClearFaults", True, state=self.state_name)
 
+    def devices(self) -> DeviceHandles:
+        with self._lock:
+            self._need_session("ReadAllDevices")
+            hs = [DeviceHandle(DEVICE_BASE, 1)] + ([DeviceHandle(DEVICE_VISION, 2)] if self.vision else [])
+            self._log("ReadAllDevices", True)
+            return DeviceHandles(hs)
+
+    def intrinsics(self, sensor: SensorIdentifier, device_id: int) -> IntrinsicParameters:
+        m = "GetIntrinsicParameters"
+        with self._lock:
+            self._need_session(m)
+            if self.vision is None or device_id != 2 or sensor.sensor != VisionConfig_pb2.SENSOR_COLOR:
+                raise self._error(m, ERROR_DEVICE, INVALID_PARAM, "no such sensor", device=device_id)
+            self._log(m, True, device=device_id, sensor=sensor.sensor)
+            return self.vision
+
     def feedback(self) -> Feedback:
         with self._lock:
             self._need_session("RefreshFeedback")
@@ -748,6 +814,20 @@ def make_api(network: FakeNetwork) -> KortexApi:
         def RefreshFeedback(self, deviceId: int = 0, options=None) -> Feedback:
             return self.router.rpc("RefreshFeedback", options, lambda a: a.feedback())
 
+    class DeviceManagerClient:
+        def __init__(self, router: RouterClient) -> None:
+            self.router = router
+
+        def ReadAllDevices(self, options=None) -> DeviceHandles:
+            return self.router.rpc("ReadAllDevices", options, lambda a: a.devices())
+
+    class VisionConfigClient:
+        def __init__(self, router: RouterClient) -> None:
+            self.router = router
+
+        def GetIntrinsicParameters(self, sensorid: SensorIdentifier, deviceId: int = 0, options=None):
+            return self.router.rpc("GetIntrinsicParameters", options, lambda a: a.intrinsics(sensorid, deviceId))
+
     return KortexApi(
         name="kortex-fake",
         TCPTransport=TCPTransport,
@@ -761,6 +841,10 @@ def make_api(network: FakeNetwork) -> KortexApi:
         KServerException=KServerException,
         probe=network.probe,
         Errors_pb2=Errors_pb2,
+        DeviceManagerClient=DeviceManagerClient,
+        VisionConfigClient=VisionConfigClient,
+        DeviceConfig_pb2=DeviceConfig_pb2,
+        VisionConfig_pb2=VisionConfig_pb2,
     )
 
 
@@ -783,6 +867,10 @@ def make_fake_arm(cfg: RunConfig, clock: Clock, model: Any) -> FakeKortexArm:
         delay_at_s=f.delay_at_s,
         delay_s=f.delay_s,
         journal=f.journal,
+        vision=IntrinsicParameters(
+            VisionConfig_pb2.SENSOR_COLOR, Resolution.RESOLUTION_640x480, *model.intrinsics_640,
+            DistortionCoefficients(),
+        ),
     )
 
 

@@ -44,6 +44,11 @@ class KortexApi:
     probe: Callable[[str, int, float], None]
     #: ``Errors_pb2`` (``SubErrorCodes.Name``), when the package has it.
     Errors_pb2: Any = None
+    #: The vision module's services (intrinsics of the colour sensor), when there are any.
+    DeviceManagerClient: Any = None
+    VisionConfigClient: Any = None
+    DeviceConfig_pb2: Any = None
+    VisionConfig_pb2: Any = None
 
 
 def tcp_probe(ip: str, port: int, timeout_s: float) -> None:
@@ -66,6 +71,12 @@ def load_kortex_api() -> KortexApi:
         raise ConfigError(f"{INSTALL_HINT} [{exc}]") from None
     except TypeError as exc:  # generated _pb2 modules under protobuf >= 4
         raise ConfigError(f"{INSTALL_HINT} [protobuf too new: {str(exc).splitlines()[0]}]") from None
+    try:  # the same wheel; only the camera needs them
+        from kortex_api.autogen.client_stubs.DeviceManagerClientRpc import DeviceManagerClient
+        from kortex_api.autogen.client_stubs.VisionConfigClientRpc import VisionConfigClient
+        from kortex_api.autogen.messages import DeviceConfig_pb2, VisionConfig_pb2
+    except ImportError:
+        DeviceManagerClient = VisionConfigClient = DeviceConfig_pb2 = VisionConfig_pb2 = None
     return KortexApi(
         name="kortex_api",
         TCPTransport=TCPTransport,
@@ -79,6 +90,10 @@ def load_kortex_api() -> KortexApi:
         KServerException=KServerException,
         probe=tcp_probe,
         Errors_pb2=Errors_pb2,
+        DeviceManagerClient=DeviceManagerClient,
+        VisionConfigClient=VisionConfigClient,
+        DeviceConfig_pb2=DeviceConfig_pb2,
+        VisionConfig_pb2=VisionConfig_pb2,
     )
 
 
