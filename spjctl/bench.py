@@ -353,7 +353,7 @@ def bench_rendered(repeat: int, iterations: int = 40) -> dict[str, Any]:
 
 def bench_episode(repeat: int) -> dict[str, Any]:
     """The whole 180 deg Viper850 episode, analytic camera, recording off."""
-    from spjctl.runner import run_episode
+    from spjctl.episode import run_episode
 
     cfg = _episode_cfg()
     run_episode(cfg)
@@ -475,8 +475,8 @@ def bench_recording(repeat: int) -> dict[str, Any]:
 
 def bench_replay(repeat: int) -> dict[str, Any]:
     """Open-loop replay (spjctl.replay.replay) of a recorded 180 deg run: iterations per second."""
+    from spjctl.episode import run_episode
     from spjctl.replay import replay
-    from spjctl.runner import run_episode
 
     cfg = _episode_cfg(["record.enabled=true"])
     with tempfile.TemporaryDirectory() as tmp:
@@ -498,14 +498,14 @@ def bench_replay(repeat: int) -> dict[str, Any]:
 
 
 def bench_batch(episodes: int, workers: int | None) -> dict[str, Any]:
-    """Episodes per second through spjctl.parallel.run_items (process pool, recording off)."""
+    """Episodes per second through the engine's process executor (one episode per task, no recording)."""
     from spjctl.config import config_to_dict
-    from spjctl.parallel import default_workers, run_items
+    from spjctl.experiments.executors.process import default_workers, run_items
 
     workers = workers or default_workers()
     rolls = np.linspace(90.0, 180.0, episodes)
     items = [
-        {"id": i, "config": config_to_dict(_episode_cfg([f"scenario.roll_deg={r:.6g}"]))}
+        {"index": i, "config": config_to_dict(_episode_cfg([f"scenario.roll_deg={r:.6g}"]))}
         for i, r in enumerate(rolls)
     ]
     t0 = time.perf_counter()

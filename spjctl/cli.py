@@ -88,7 +88,7 @@ def run(
 ) -> None:
     """Run the servo loop on a driver and record it to MCAP."""
     from spjctl.driver import UnknownDriverError
-    from spjctl.runner import run_episode, terminate_as_interrupt
+    from spjctl.episode import run_episode, terminate_as_interrupt
 
     extra = []
     if driver:
@@ -269,6 +269,14 @@ def golden(
         raise typer.Exit(EXIT_FAIL)
 
 
+ExecutorOpt = Annotated[
+    str, typer.Option("--executor", help="auto (vectorized where it applies) | vectorized | process | dask")
+]
+SchedulerOpt = Annotated[
+    str | None, typer.Option("--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster")
+]
+
+
 @app.command()
 def batch(
     experiment: Annotated[Path, typer.Argument(help="experiment YAML (configs/experiments/table*.yaml)")],
@@ -278,11 +286,16 @@ def batch(
     plots: Annotated[str | None, typer.Option("--plots", help="all | none | ID,ID (default: the file's)")] = None,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="results folder (default out/<name>/)")] = None,
     set_: SetOpt = None,
+    scheduler: SchedulerOpt = None,
+    executor: ExecutorOpt = "auto",
+    record: Annotated[
+        bool | None, typer.Option("--record/--no-record", help="one MCAP per episode (default: the configs')")
+    ] = None,
 ) -> None:
     """Run an experiment (base config x grid x variants) in parallel; write results.csv/.md, logs, plots."""
-    from spjctl.batch import batch_command
+    from spjctl.experiments.frontend import batch_command
 
-    batch_command(experiment, workers, resume, dry_run, plots, out, set_ or [])
+    batch_command(experiment, workers, resume, dry_run, plots, out, set_ or [], scheduler, executor, record)
 
 
 @app.command()
@@ -336,65 +349,19 @@ def sweep(
     set_: SetOpt = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="results folder")] = Path("out/sweep"),
     workers: Annotated[int | None, typer.Option("--workers", "-j", help="processes (default: all cores)")] = None,
-    scheduler: Annotated[
-        str | None, typer.Option("--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster")
-    ] = None,
+    scheduler: SchedulerOpt = None,
     record: Annotated[bool, typer.Option("--record", help="write one MCAP per episode (off by default)")] = False,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="describe the sweep and exit")] = False,
     replot_: Annotated[bool, typer.Option("--replot", help="only redraw the PNGs of the sweep in --out")] = False,
+    plots: Annotated[str, typer.Option("--plots", help="all | none (heat maps)")] = "all",
+    executor: ExecutorOpt = "auto",
+    resume: Annotated[bool, typer.Option("--resume", help="keep finished rows of --out, run the rest")] = False,
 ) -> None:
     """Convergence-basin map: one episode per (law, x, y); CSV + heat-map PNGs."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from spjctl.experiments.frontend import sweep_command
 
-    from spjctl.sweep import SweepError, describe, load_sweep, replot, run_sweep, sweep_yaml
-
-    if replot_:
-        try:
-            pngs = replot(out)
-        except (SweepError, ConfigError) as exc:
-            raise fail_input(str(exc)) from None
-        console.print(f"plots: {len(pngs)} PNGs in {out}")
-        return
-    try:
-        sw = load_sweep(spec, x, y, laws, config, set_ or [])
-    except (SweepError, ConfigError) as exc:
-        raise fail_input(str(exc)) from None
-    sw.record = record
-    console.print(describe(sw))
-    if dry_run:
-        return
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "sweep.yaml").write_text(sweep_yaml(sw))
-    progress = Progress(
-        TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("{task.fields[last]}"),
-        console=err_console,
-    )
-    with progress:
-        task = progress.add_task("sweep", total=sw.size, last="")
-        try:
-            summary = run_sweep(
-                sw, out, workers, scheduler, lambda n, r: progress.update(task, completed=n, last=str(r["reason"]))
-            )
-        except SweepError as exc:
-            raise fail_input(str(exc)) from None
-    t = Table(title=f"sweep: {summary.episodes} episodes in {summary.seconds:.1f} s ({summary.executor})")
-    for c in ("law", "converged", "median iterations", "max |q̇| cmd", "max retreat (conv.)", "failures"):
-        t.add_column(c, justify="left" if c in ("law", "failures") else "right")
-    for r in summary.per_law:
-        fails = ", ".join(f"{k} {v}" for k, v in r["failures"].items()) or "-"
-        t.add_row(
-            r["law"],
-            f"{r['converged']}/{r['episodes']}",
-            f"{r['median_iterations']:.0f}" if r["converged"] else "-",
-            f"{r['max_qdot_cmd']:.3g} rad/s",
-            f"{r['max_retreat_mm_converged']:.3f} mm" if r["converged"] else "-",
-            fails,
-        )
-    console.print(t)
-    console.print(
-        f"peak RSS: main {summary.peak_rss_main_mb:.0f} MB, largest worker {summary.peak_rss_worker_mb:.0f} MB"
-    )
-    console.print(f"results: {summary.csv}; plots: {out}/overview.png and {len(summary.pngs) - 1} per law × metric")
+    sweep_command(spec, x, y, laws, config, set_ or [], out, workers, scheduler, record, dry_run, replot_, plots,
+                  executor, resume)
 
 
 def main() -> None:  # pragma: no cover

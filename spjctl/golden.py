@@ -36,7 +36,7 @@ def goldens() -> list[Golden]:
 
 
 def rerecord(g: Golden) -> str:
-    from spjctl.runner import run_episode
+    from spjctl.episode import run_episode
 
     cfg = load_config(g.config)
     result, _ = run_episode(cfg, g.log)

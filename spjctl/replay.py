@@ -145,7 +145,7 @@ def resim(path: str | Path, tolerance: float = 0.0, out_path: Path | None = None
     """Re-run the closed loop from the log's config and seed into a new log; compare q and commands."""
     import tempfile
 
-    from spjctl.runner import run_episode
+    from spjctl.episode import run_episode
 
     data = read_log(path, {T_OBS, T_CMD, T_EVENT})
     problem = data.check_version()

@@ -15,10 +15,35 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from spjctl.batch import iterations_to, load_experiment, run_batch
 from spjctl.cli import app
 from spjctl.config import ConfigError
+from spjctl.experiments.expand import episodes
+from spjctl.experiments.load import load_experiment
+from spjctl.experiments.render.csv import read_rows as read_results
+from spjctl.experiments.run import run_experiment
 from spjctl.record import T_CMD, T_CTRL, read_log
+
+
+def iterations_to(err_norms: list[float], threshold: float) -> int | None:
+    """Control steps until |e|_2 < threshold, counting the step that sees it (like Metrics)."""
+    for i, e in enumerate(err_norms):
+        if e is not None and e < threshold:
+            return i + 1
+    return None
+
+
+class BatchRun:
+    def __init__(self, summary, out: Path) -> None:
+        self.summary = summary
+        self.rows = {r["id"]: r for r in read_results(out / "results.csv")}
+
+    @property
+    def infra_failures(self) -> list[str]:
+        return [i for i, r in self.rows.items() if r["reason"] in ("error", "config_error", "crashed")]
+
+
+def run_batch(exp, out: Path, workers: int = 2, resume: bool = False, **kw) -> BatchRun:
+    return BatchRun(run_experiment(exp, out, workers=workers, resume=resume, **kw), out)
 
 runner = CliRunner()
 
@@ -74,23 +99,26 @@ def test_expansion_grid_zip_cases_variants(tmp_path: Path) -> None:
         },
     )
     exp = load_experiment(p)
+    eps = list(episodes(exp))
+    by_id = {e.id: e for e in eps}
+    labels = list(dict.fromkeys(e.row_label for e in eps))
     # 2 cases x 3 grid values x 2 zipped pairs = 12 rows, x 2 variants
-    assert len(exp.rows) == 12 and len(exp.episodes) == 24
-    assert exp.rows[0] == "A, 30, 1, 45" and exp.rows[1] == "A, 30, 2, 60"
-    ep = exp.episode("two_B_90_2_60")
-    c = ep.config
+    assert exp.n_rows == len(labels) == 12 and exp.size == len(eps) == 24
+    assert labels[0] == "A, 30, 1, 45" and labels[1] == "A, 30, 2, 60"
+    assert [e.index for e in eps] == list(range(24))
+    c = by_id["two_B_90_2_60"].config
     assert (c["scenario"]["roll_deg"], c["controller"]["alpha"], c["controller"]["epsilon_deg"]) == (90, 2.0, 60)
     assert c["loop"]["dt"] == 0.02 and c["target"]["half_size"] == 0.045  # case B keeps the default
-    assert exp.episode("one_A_30_1_45").config["target"]["half_size"] == 0.05
-    assert len({e.hash for e in exp.episodes}) == 24
+    assert by_id["one_A_30_1_45"].config["target"]["half_size"] == 0.05
+    assert len({e.hash for e in eps}) == 24
 
 
 def test_base_from_a_run_config_path(tmp_path: Path) -> None:
     (tmp_path / "run.yaml").write_text("scenario: {roll_deg: 33}\nloop: {dt: 0.05}\n")
     p = write_exp(tmp_path, {"base": "run.yaml", "grid": {"controller.alpha": [1.0, 1.5]}})
     exp = load_experiment(p)
-    assert [e.config["scenario"]["roll_deg"] for e in exp.episodes] == [33, 33]
-    assert [e.config["loop"]["dt"] for e in exp.episodes] == [0.05, 0.05]
+    assert [e.config["scenario"]["roll_deg"] for e in episodes(exp)] == [33, 33]
+    assert [e.config["loop"]["dt"] for e in episodes(exp)] == [0.05, 0.05]
 
 
 @pytest.mark.parametrize(
@@ -190,21 +218,24 @@ def test_failing_episodes_are_reported_and_the_others_complete(tmp_path: Path) -
 
 
 def test_resume_skips_finished_episodes(tmp_path: Path) -> None:
-    p = write_exp(tmp_path, {"base": BASE, "grid": {"scenario.roll_deg": [30, 60, 90]}})
+    cases = [{"name": str(r), "set": {"scenario.roll_deg": r}} for r in (30, 60, 90)]
+    p = write_exp(tmp_path, {"base": BASE, "cases": cases})
     exp = load_experiment(p)
     out = tmp_path / "res"
     first = run_batch(exp, out, workers=2)
-    assert sorted(first.ran) == ["30", "60", "90"] and first.skipped == []
-    mtimes = {i: Path(first.rows[i]["log"]).stat().st_mtime_ns for i in first.ran}
+    assert sorted(first.rows) == ["30", "60", "90"] and first.summary.episodes == 3 and first.summary.skipped == 0
+    mtimes = {i: Path(first.rows[i]["log"]).stat().st_mtime_ns for i in first.rows}
     again = run_batch(exp, out, workers=2, resume=True)
-    assert again.ran == [] and sorted(again.skipped) == ["30", "60", "90"]
-    assert {i: Path(again.rows[i]["log"]).stat().st_mtime_ns for i in again.skipped} == mtimes
+    assert again.summary.episodes == 0 and again.summary.skipped == 3
+    assert {i: Path(again.rows[i]["log"]).stat().st_mtime_ns for i in again.rows} == mtimes
     # a lost log, and an episode whose config changed, are run again; the rest are kept
     Path(first.rows["30"]["log"]).unlink()
-    exp2 = load_experiment(p)
-    exp2.episodes[2].hash = "changed"
+    cases[2]["set"]["loop.max_iterations"] = 399
+    exp2 = load_experiment(write_exp(tmp_path, {"base": BASE, "cases": cases}))
     third = run_batch(exp2, out, workers=2, resume=True)
-    assert sorted(third.ran) == ["30", "90"] and third.skipped == ["60"]
+    assert third.summary.episodes == 2 and third.summary.skipped == 1
+    assert Path(third.rows["60"]["log"]).stat().st_mtime_ns == mtimes["60"]
+    assert third.rows["90"]["config_hash"] != first.rows["90"]["config_hash"]
     assert len(read_rows(out / "results.csv")) == 3
 
 
@@ -263,14 +294,15 @@ EXPERIMENTS = Path(__file__).resolve().parent.parent / "configs" / "experiments"
 @pytest.mark.parametrize("table", sorted(EXPERIMENTS.glob("table*.yaml")), ids=lambda p: p.stem)
 def test_shipped_experiments_validate(table: Path) -> None:
     exp = load_experiment(table)
-    assert exp.episodes and all(e.config["driver"] == "viper850-sim" for e in exp.episodes)
+    eps = list(episodes(exp))
+    assert eps and len(eps) == exp.size and all(e.config["driver"] == "viper850-sim" for e in eps)
 
 
 def test_set_overrides_every_episode_last(tmp_path: Path) -> None:
     p = small_experiment(tmp_path)
     exp = load_experiment(p, ["robot.saturate=true", "controller.gain.lam=0.25"])
-    assert all(e.config["robot"]["saturate"] is True for e in exp.episodes)
-    assert all(e.config["controller"]["gain"]["lam"] == 0.25 for e in exp.episodes)  # over the variant's 0.5
+    assert all(e.config["robot"]["saturate"] is True for e in episodes(exp))
+    assert all(e.config["controller"]["gain"]["lam"] == 0.25 for e in episodes(exp))  # over the variant's 0.5
     with pytest.raises(ConfigError, match=r"--set robot\.saturat: unknown field"):
         load_experiment(p, ["robot.saturat=true"])
     with pytest.raises(ConfigError, match=r"--set robot\.saturate"):
@@ -282,20 +314,20 @@ def test_a_worker_that_dies_is_named_and_the_others_still_run(tmp_path: Path, mo
     time, so only the episode that kills its worker is marked crashed."""
     from concurrent.futures.process import BrokenProcessPool
 
-    import spjctl.parallel as parallel
+    import spjctl.experiments.executors.process as process
 
-    real = parallel.run_item
+    real = process.run_item
 
     def fake_run_items(items, workers=None):
         items = list(items)
         for it in items:
-            if it["id"] == "45":
+            if it["config"]["scenario"]["roll_deg"] == 45:
                 raise BrokenProcessPool("worker died")
             yield real(it)
 
-    monkeypatch.setattr(parallel, "run_items", fake_run_items)
+    monkeypatch.setattr(process, "run_items", fake_run_items)
     p = write_exp(tmp_path, {"base": BASE, "grid": {"scenario.roll_deg": [30, 45, 60]}})
-    res = run_batch(load_experiment(p), tmp_path / "res", workers=2)
+    res = run_batch(load_experiment(p), tmp_path / "res", workers=2, executor="process")
     assert res.rows["30"]["reason"] == res.rows["60"]["reason"] == "converged"
     assert res.rows["45"]["reason"] == "crashed" and res.infra_failures == ["45"]
     assert [r["id"] for r in read_rows(tmp_path / "res" / "results.csv")] == ["30", "45", "60"]

@@ -263,8 +263,8 @@ def test_config_switch_selects_the_reference() -> None:
 
 def test_recorded_fast_run_replays_bit_exact(tmp_path) -> None:
     """A run recorded through the fast path replays with a maximum difference of exactly 0."""
+    from spjctl.episode import run_episode
     from spjctl.replay import replay
-    from spjctl.runner import run_episode
 
     cfg = load_config(None, ["scenario.roll_deg=170", "loop.max_iterations=60"])
     result, path = run_episode(cfg, tmp_path / "fast.mcap")

@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 
 from spjctl.cli import app
 from spjctl.config import load_config
+from spjctl.episode import run_episode
 from spjctl.plot import load_run, orientation_series, plot_compare, plot_run, png_is_blank
-from spjctl.runner import run_episode
 
 runner = CliRunner()
 

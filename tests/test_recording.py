@@ -15,7 +15,6 @@ from spjctl.cli import app
 from spjctl.config import load_config
 from spjctl.record import SCHEMA_VERSION, SCHEMAS, T_CMD, T_CTRL, T_EVENT, T_OBS, T_TF, LogError, read_log, recover
 from spjctl.replay import replay, resim
-from spjctl.runner import run_episode
 
 runner = CliRunner()
 

@@ -11,16 +11,12 @@ import numpy as np
 import pytest
 
 from spjctl.config import validate
-from spjctl.sweep import (
-    CSV_FIELDS,
-    LAW_PRESETS,
-    SweepError,
-    load_sweep,
-    parse_axis,
-    parse_values,
-    replot,
-    run_sweep,
-)
+from spjctl.experiments.expand import episodes
+from spjctl.experiments.load import load_sweep
+from spjctl.experiments.render.heatmap import replot, write_plots
+from spjctl.experiments.rows import columns
+from spjctl.experiments.run import run_experiment
+from spjctl.experiments.spec import LAW_PRESETS, SweepError, parse_axis, parse_values, sweep_yaml
 
 ROOT = Path(__file__).parent.parent
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -32,6 +28,23 @@ SMALL = ("scenario.roll_deg=0,90,180", "scenario.tilt_deg=0,5", "esm,spjesm,spja
 def small_sweep():
     x, y, laws, sets = SMALL
     return load_sweep(None, x, y, laws, None, sets)
+
+
+def run_sweep(exp, out, plots=True, **kw):
+    """The engine as `spjctl sweep` drives it: rows streamed, heat maps at the end."""
+
+    def render(exp, out, grid, s):
+        if plots:
+            s.pngs = write_plots(exp, grid, out)
+
+    return run_experiment(exp, out, render=render, **kw)
+
+
+def config_of(exp, law: str, x: float, y: float) -> dict:
+    for ep in episodes(exp):
+        if ep.law == law and ep.row_values["scenario.roll_deg"] == x and ep.row_values["scenario.tilt_deg"] == y:
+            return ep.config
+    raise KeyError((law, x, y))
 
 
 def test_axis_values_inclusive_linspace_lists_and_errors() -> None:
@@ -49,7 +62,9 @@ def test_axis_values_inclusive_linspace_lists_and_errors() -> None:
 
 def test_law_presets_are_the_papers_table_1_settings() -> None:
     sw = small_sweep()
-    cfgs = {law.name: validate(sw.config_dict(law, 140.0, 5.0), "t") for law in sw.laws}
+    sw = load_sweep(None, "scenario.roll_deg=0,140", "scenario.tilt_deg=0,5", "esm,spjesm,spjasm", None,
+                    ["loop.max_iterations=600"])
+    cfgs = {law.name: validate(config_of(sw, law.name, 140.0, 5.0), "t") for law in sw.variants}
     esm, spjesm, spjasm = cfgs["esm"].controller, cfgs["spjesm"].controller, cfgs["spjasm"].controller
     assert esm.law == "esm" and esm.gain.kind == "constant" and esm.gain.lam == 0.5
     assert spjesm.law == "spjesm" and spjesm.gain.lam == 0.5 and spjesm.alpha == 0.75
@@ -59,7 +74,7 @@ def test_law_presets_are_the_papers_table_1_settings() -> None:
         assert c.scenario.roll_deg == 140.0 and c.scenario.tilt_deg == 5.0
         assert c.loop.max_iterations == 600 and c.record.enabled is False
     assert set(LAW_PRESETS) >= {"esm", "spjesm", "spjasm", "mesm", "mjp"}
-    assert sw.size == 18 and sw.cell(sw.index(2, 1, 1)) == (2, 1, 1)
+    assert small_sweep().size == 18 and sw.size == 12
 
 
 def test_bad_input_fails_before_any_episode(tmp_path: Path) -> None:
@@ -95,14 +110,14 @@ def small_result(tmp_path_factory: pytest.TempPathFactory):
     out = tmp_path_factory.mktemp("sweep")
     sw = small_sweep()
     seen: list[int] = []
-    summary = run_sweep(sw, out, workers=2, on_result=lambda n, r: seen.append(int(r["id"])))
+    summary = run_sweep(sw, out, workers=2, on_row=lambda r, n, total: seen.append(int(r["index"])))
     return sw, summary, seen, out
 
 
 def test_small_sweep_outcomes_and_grid_order(small_result) -> None:
     _, summary, seen, out = small_result
     rows = read_rows(summary.csv)
-    assert list(rows[0]) == CSV_FIELDS
+    assert list(rows[0]) == columns(small_result[0])
     assert [int(r["index"]) for r in rows] == list(range(18))  # grid order, whatever the finishing order
     assert sorted(seen) == list(range(18)) and summary.episodes == 18
     assert not (out / "results.partial.csv").exists()
@@ -118,6 +133,7 @@ def test_small_sweep_outcomes_and_grid_order(small_result) -> None:
     esm180 = cell[("esm", 180.0, 0.0)]
     assert esm180["reason"] == "converged" and float(esm180["max_qdot_cmd"]) > 100.0
     assert int(esm180["iterations"]) > int(cell[("esm", 90.0, 0.0)]["iterations"])
+    assert esm180["id"] in {i for i, _ in summary.notes}  # and the engine names it
     for law in ("spjesm", "spjasm"):
         r = cell[(law, 180.0, 0.0)]
         assert r["reason"] == "converged" and int(r["rfm_iterations"]) > 0 and float(r["retreat_mm"]) < 1.0
@@ -137,8 +153,6 @@ def test_small_sweep_writes_a_png_per_law_and_metric(small_result) -> None:
 
 
 def test_replot_from_the_csv(small_result, tmp_path: Path) -> None:
-    from spjctl.sweep import sweep_yaml
-
     sw, summary, _, out = small_result
     (out / "sweep.yaml").write_text(sweep_yaml(sw))
     before = {p.name: p.stat().st_mtime_ns for p in summary.pngs}
@@ -159,21 +173,17 @@ def test_sweep_yaml_file_and_custom_law(tmp_path: Path) -> None:
     with pytest.raises(SweepError):  # translation is a 3-vector: a number is the wrong type
         load_sweep(spec, None, None, None, None, [])
     sw = load_sweep(spec, None, "scenario.tilt_deg=0", None, None, [])
-    assert [lw.name for lw in sw.laws] == ["spjasm", "spjasm60"]
-    assert np.allclose(sw.x.values, [120, 140, 160])
-    assert validate(sw.config_dict(sw.laws[1], 140.0, 0.0), "t").controller.epsilon_deg == 60.0
-    assert validate(sw.config_dict(sw.laws[1], 140.0, 0.0), "t").loop.max_iterations == 50
+    assert [lw.name for lw in sw.variants] == ["spjasm", "spjasm60"]
+    assert np.allclose(sw.plot_axes[0].values, [120, 140, 160])
+    assert validate(config_of(sw, "spjasm60", 140.0, 0.0), "t").controller.epsilon_deg == 60.0
+    assert validate(config_of(sw, "spjasm60", 140.0, 0.0), "t").loop.max_iterations == 50
 
 
 def test_record_writes_one_log_per_episode(tmp_path: Path) -> None:
-    import dataclasses
-
     from spjctl.record import read_log
 
-    sw = dataclasses.replace(
-        load_sweep(None, "scenario.roll_deg=90,180", "scenario.tilt_deg=0", "spjasm", None, []), record=True
-    )
-    run_sweep(sw, tmp_path, workers=1)
+    sw = load_sweep(None, "scenario.roll_deg=90,180", "scenario.tilt_deg=0", "spjasm", None, [])
+    run_sweep(sw, tmp_path, workers=1, record=True)
     logs = sorted((tmp_path / "logs").glob("*.mcap"))
     assert len(logs) == 2
     assert all(read_log(p).complete for p in logs)

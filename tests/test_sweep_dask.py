@@ -8,7 +8,11 @@ from pathlib import Path
 import dask.distributed  # noqa: F401
 import pytest
 
-from spjctl.sweep import SweepError, load_sweep, run_items_dask, run_sweep
+from spjctl.experiments.executors.dask import run_items_dask
+from spjctl.experiments.expand import episodes
+from spjctl.experiments.load import load_sweep
+from spjctl.experiments.run import run_experiment as run_sweep
+from spjctl.experiments.spec import SweepError
 
 
 def tiny():
@@ -21,9 +25,9 @@ def test_dask_local_cluster_gives_the_same_csv_as_processes(tmp_path: Path) -> N
     """--scheduler ADDRESS against a LocalCluster started here (2 worker processes)."""
     from dask.distributed import LocalCluster
 
-    local = run_sweep(tiny(), tmp_path / "local", workers=2, plots=False)
+    local = run_sweep(tiny(), tmp_path / "local", workers=2)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        dask = run_sweep(tiny(), tmp_path / "dask", scheduler=cluster.scheduler_address, plots=False)
+        dask = run_sweep(tiny(), tmp_path / "dask", scheduler=cluster.scheduler_address)
     assert dask.executor.startswith("dask (tcp://") and dask.episodes == local.episodes == 12
     a, b = local.csv.read_bytes(), dask.csv.read_bytes()
     assert a.count(b"\n") == 13
@@ -37,7 +41,8 @@ def test_dask_streams_with_a_bounded_window() -> None:
 
     def items():
         nonlocal pulled
-        for it in sw.items():
+        for ep in episodes(sw):
+            it = {"index": ep.index, "config": ep.config, "log": None}
             pulled += 1
             yield it
 
@@ -51,4 +56,4 @@ def test_dask_streams_with_a_bounded_window() -> None:
 
 def test_unreachable_scheduler_is_a_clear_error() -> None:
     with pytest.raises(SweepError, match="cannot connect"):
-        list(run_items_dask(iter(tiny().items()), "tcp://127.0.0.1:9", workers=1, connect_timeout=1.0))
+        list(run_items_dask(iter([]), "tcp://127.0.0.1:9", workers=1, connect_timeout=1.0))

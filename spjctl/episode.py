@@ -1,6 +1,6 @@
 """One episode end to end: driver, recorder, signals, loop, cleanup.
 
-Used by ``spjctl run`` and by batch workers. Whatever happens (convergence,
+Used by ``spjctl run`` and by the experiment engine's process executor. Whatever happens (convergence,
 failure, exception, Ctrl-C, SIGTERM) the arm is stopped by the loop and the
 log is finalized here.
 """
@@ -17,6 +17,7 @@ from typing import Any
 from spjctl.config import RunConfig
 from spjctl.driver import make_driver
 from spjctl.loop import RunResult, run_loop
+from spjctl.sink import Sink
 
 
 class Terminated(KeyboardInterrupt):
@@ -53,18 +54,23 @@ def run_episode(
     cfg: RunConfig,
     log_path: Path | None = None,
     on_iteration: Callable[[int, float], None] | None = None,
+    tap: Callable[[Sink | None], Sink] | None = None,
 ) -> tuple[RunResult, Path | None]:
-    """Run one episode; record it to ``log_path`` (default: ``record.dir``) when enabled."""
-    from spjctl.record import McapRecorder
+    """Run one episode; record it to ``log_path`` (default: ``record.dir``) when enabled.
 
+    ``tap`` wraps the sink (the recorder, or None) in one that also sees every
+    iteration (the engine's result columns).
+    """
     driver = make_driver(cfg)
     path = None
     try:
         if not cfg.record.enabled:
-            return run_loop(cfg, driver, None, on_iteration), None
+            return run_loop(cfg, driver, tap(None) if tap else None, on_iteration), None
+        from spjctl.record import McapRecorder
+
         path = log_path or default_log_path(cfg)
         with McapRecorder(path, cfg, driver.info) as rec:
-            result = run_loop(cfg, driver, rec, on_iteration)
+            result = run_loop(cfg, driver, tap(rec) if tap else rec, on_iteration)
         return result, path
     finally:
         driver.close()
