@@ -40,7 +40,7 @@ from pydantic import (
 )
 
 if TYPE_CHECKING:
-    from spjctl.driver import DriverModel
+    from spjctl.registry import DriverModel
 
 #: A config file larger than this is refused unread (configs are a few kB).
 MAX_CONFIG_BYTES = 1 << 20
@@ -613,7 +613,7 @@ def check_for_driver(cfg: RunConfig, source: str = "config") -> DriverModel | No
     entries name joints the arm has; the position margin leaves room to move.
     Returns the model (None when the driver does not describe itself).
     """
-    from spjctl.driver import UnknownDriverError, describe_driver
+    from spjctl.registry import UnknownDriverError, describe_driver
 
     try:
         model = describe_driver(cfg)

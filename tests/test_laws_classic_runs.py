@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import pytest
+from spjctl.runner import run_episode
 
 from spjctl.classic_task import CLASSIC_LAWS
 from spjctl.config import load_config
 from spjctl.recording import T_CTRL, T_EVENT, read_log
 from spjctl.replay import replay
-from spjctl.runner import run_episode
 from spjctl.step import SIGMA_HYBRID_IBVS, SIGMA_HYBRID_PBVS
 
 CONSTANT = ["controller.gain.kind=constant", "controller.gain.lam=0.5"]

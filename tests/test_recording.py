@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 from spjctl import golden, laws
 from spjctl.cli import app
 from spjctl.config import load_config
+from spjctl.episode import run_episode
 from spjctl.record import SCHEMA_VERSION, SCHEMAS, T_CMD, T_CTRL, T_EVENT, T_OBS, T_TF, LogError, read_log, recover
 from spjctl.replay import replay, resim
 

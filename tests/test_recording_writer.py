@@ -18,9 +18,9 @@ from mcap.stream_reader import StreamReader
 from spjctl.config import load_config
 from spjctl.controller import ControlOutput
 from spjctl.driver import DriverInfo, Observation
+from spjctl.episode import run_episode
 from spjctl.record import SCHEMAS, T_CMD, T_CTRL, T_EVENT, T_OBS, T_TF, McapRecorder, read_log
 from spjctl.record import writer as recording_writer
-from spjctl.episode import run_episode
 from spjctl.sink import IterationRecord
 
 I4 = np.eye(4)

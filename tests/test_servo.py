@@ -35,8 +35,8 @@ def test_default_180_converges_rfm_first_without_retreat() -> None:
 
 
 def test_rfm_comes_first(tmp_path: Path) -> None:
-    from spjctl.record import T_CTRL, read_log
     from spjctl.episode import run_episode
+    from spjctl.record import T_CTRL, read_log
 
     cfg = load_config(CONFIGS / "default.yaml")
     res, p = run_episode(cfg, tmp_path / "r.mcap")

@@ -57,7 +57,7 @@ def _run(exp: Experiment, out: Path, executor: str, workers: int | None, schedul
         task = progress.add_task(label, total=exp.size, last="")
 
         def on_row(row: dict[str, str], done: int, total: int) -> None:
-            mark = "[green]✓[/]" if row["reason"] == "converged" else f"[red]NC {row['reason']}[/]"
+            mark = "[green]✓[/]" if row["reason"] in ("converged", "settled") else f"[red]NC {row['reason']}[/]"
             progress.update(task, total=total, completed=done, last=f"{row['id'][:40]} {mark}")
 
         def on_fallback(why: str) -> None:  # once per kind of episode
@@ -151,7 +151,7 @@ def batch_command(experiment: Path, workers: int | None, resume: bool, dry_run: 
     console.print(summary_table(exp, rows))
     png = write_figures(exp, rows, plot_ids, out_dir, workers or 2) if plot_ids else []
     _footer(s)
-    failed = sum(1 for r in rows.values() if r["reason"] != "converged")
+    failed = sum(1 for r in rows.values() if r["reason"] not in ("converged", "settled"))
     console.print(f"{failed} not converged → {out_dir}/results.csv, results.md"
                   + (f", {len(png)} plot(s) in {out_dir}/plots/" if png else ""))
     _exit_on_failures(s)

@@ -81,7 +81,7 @@ def _item(ep: Episode, logs: Path | None) -> dict[str, Any]:
     if logs is not None:
         log = str(logs / f"{ep.id}.mcap")  # ids are slugs: the log stays inside --out
         cfg = {**cfg, "record": {**cfg.get("record", {}), "enabled": True, "path": log}}
-    return {"index": ep.index, "config": cfg, "log": log}
+    return {"index": ep.index, "id": ep.id, "config": cfg, "log": log}
 
 
 def run_experiment(

@@ -30,7 +30,7 @@ def run_item(item: dict[str, Any], thresholds: list[float] | None = None) -> dic
 
     out: dict[str, Any] = {"index": item["index"], "executor": "process", "extras": None}
     try:
-        cfg = validate(item["config"], f"episode {item['index']}")
+        cfg = validate(item["config"], f"episode {item.get('id', item['index'])}")
         log = Path(item["log"]) if item.get("log") else None
         # The item decides: a log path records the episode there, none records nothing.
         cfg = cfg.model_copy(update={"record": cfg.record.model_copy(update={"enabled": log is not None})})

@@ -60,6 +60,10 @@ def vector_reason(cfg: RunConfig) -> str | None:
         return f"camera {cfg.camera.kind} (only the analytic camera is vectorized)"
     if cfg.camera.noise_px > 0.0:
         return "camera noise (seeded per episode in the loop)"
+    if cfg.inject.active() or cfg.camera.depth not in (None, "true"):
+        return "injected errors (inject.*, camera.depth)"
+    if cfg.camera.fov == "enforce":
+        return "camera.fov enforce"
     if cfg.safety.accel_limit is not None:
         return "safety.accel_limit"
     if cfg.dry_run or cfg.loop.realtime:
@@ -105,6 +109,8 @@ def driver_model(driver: Any) -> Model | str:
     if type(getattr(driver, "camera", None)).__name__ != "AnalyticCamera" or not driver.info.simulated:
         return f"driver {driver.info.name} is not a kinematic simulator with the analytic camera"
     info = driver.info
+    if getattr(info, "s_star", None) is not None or getattr(info, "injected", None) is not None:
+        return f"driver {info.name} reports injected errors"
     return Model(chain, np.asarray(info.eMc, float), np.asarray(driver.q, float).copy(), np.asarray(info.q_min, float),
                  np.asarray(info.q_max, float), np.asarray(info.qdot_max, float), info.roll_joint, info.simulated)
 

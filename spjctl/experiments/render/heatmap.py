@@ -30,6 +30,7 @@ LOG_METRICS = {"max_qdot": 1e-2, "retreat": 1e-2}
 #: Outcome colours: converged first, then the loop's named failures.
 OUTCOMES = [
     ("converged", "#2e7d32"),
+    ("settled", "#81c784"),
     ("budget", "#f9a825"),
     ("diverged", "#c62828"),
     ("joint_limit", "#6a1b9a"),
@@ -64,7 +65,7 @@ class Grid:
         reason = row.get("reason", "error")
         self.outcome[i] = _CODES.get(reason, _CODES["error"])
         it, q, r = _f(row.get("iterations")), _f(row.get("max_qdot_cmd")), _f(row.get("retreat_mm"))
-        self.iterations[i] = it if reason == "converged" else math.nan
+        self.iterations[i] = it if reason in ("converged", "settled") else math.nan
         self.max_qdot[i] = q
         self.retreat[i] = r
 
@@ -134,7 +135,7 @@ def _draw(ax: Any, sw: Experiment, grid: Grid, li: int, metric: str, ranges: dic
             xe, ye, np.ma.masked_invalid(data), cmap=cmap, norm=norm, edgecolors="white", linewidth=0.3
         )
         # Mark failed episodes so a colour never hides a failure (their numbers are up to the stop).
-        iy, ix = np.nonzero(grid.outcome[li] > 0)
+        iy, ix = np.nonzero(grid.outcome[li] > 1)  # neither converged nor settled
         if iy.size and metric != "iterations":
             xs, ys = np.asarray(xa.values)[ix], np.asarray(ya.values)[iy]
             ax.scatter(xs, ys, marker="x", s=9, linewidths=0.7, color="#9e9e9e", label="failed")

@@ -32,16 +32,18 @@ def fmt(v: Any, digits: int = 4) -> str:
 
 
 def converged(row: dict[str, Any]) -> bool:
-    return row.get("reason") == "converged"
+    """A success: converged, or settled at a noisy camera's floor (marked 'S' in tables)."""
+    return row.get("reason") in ("converged", "settled")
 
 
 def iter_cell(row: dict[str, Any]) -> str:
-    """'119 (56)' like the paper, or 'NC (reason: detail)'."""
+    """'119 (56)' like the paper, 'S 119 (56)' when settled, or 'NC (reason: detail)'."""
     if not converged(row):
         detail = str(row.get("detail") or "")
         return f"NC ({row.get('reason')}: {detail})" if detail else f"NC ({row.get('reason')})"
     it, rfm = row.get("iterations"), _num(row.get("rfm_iterations"))
-    return f"{fmt(it)} ({fmt(rfm)})" if rfm else f"{fmt(it)}"
+    mark = "S " if row.get("reason") == "settled" else ""
+    return f"{mark}{fmt(it)} ({fmt(rfm)})" if rfm else f"{mark}{fmt(it)}"
 
 
 def qdot_cell(row: dict[str, Any]) -> str:
@@ -213,6 +215,6 @@ def summary_table(exp: Experiment, rows: dict[str, dict[str, Any]]) -> Any:
         it = iter_cell(r)
         r_mm = r.get("retreat_mm")
         t.add_row(ep.row_label, short.get(ep.variant, ep.variant), qdot_cell(r), fmt(r.get("max_cond")),
-                  energy_cell(r), it if r["reason"] == "converged" else f"[red]{it}[/]",
+                  energy_cell(r), it if converged(r) else f"[red]{it}[/]",
                   "–" if r_mm in (None, "") else f"{float(r_mm):.2f}")
     return t
