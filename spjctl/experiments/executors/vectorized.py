@@ -383,13 +383,20 @@ def _iterate(chain: DHChain, k: int, act: Array, G: dict[str, Array], P: dict[st
 
 
 def equilibrium_note(cfg: RunConfig) -> str | None:
-    """Why this episode's outcome may be decided by round-off (None for an ordinary start)."""
-    sc = cfg.scenario
-    at_180 = abs(abs(sc.roll_deg) % 360.0 - 180.0) == 0.0
-    if cfg.controller.law in ("esm", "mjp", "jpc_current", "jpc_desired", "mesm") and at_180 and sc.tilt_deg == 0.0 \
-            and tuple(sc.translation) == (0.0, 0.0, 0.0):
-        return "exact 180 deg start: an equilibrium of this law, left only through round-off"
-    return None
+    """Why this episode's outcome may be decided by round-off (None for an ordinary start).
+
+    A pure rotation of exactly 180 deg is an equilibrium of the full laws (a
+    symmetric error, a ~1e-15 command) and of roll-first mode without the tie
+    break (a.e = 0 by symmetry, SPEC section 2); the tie break leaves it
+    deterministically.
+    """
+    sc, c = cfg.scenario, cfg.controller
+    exact = abs(sc.roll_deg) % 360.0 == 180.0 and sc.tilt_deg == 0.0 and tuple(sc.translation) == (0.0, 0.0, 0.0)
+    if not exact:
+        return None
+    if c.law in ("spjasm", "spjesm") and c.tie_break.kappa > 0.0:
+        return None
+    return "exact 180 deg start: an equilibrium of this law, left only through round-off"
 
 
 _MODELS: dict[str, Model | str] = {}
