@@ -135,7 +135,8 @@ def test_exact_equilibria_are_named() -> None:
 
 
 def test_what_has_no_vectorized_form_is_said() -> None:
-    assert vector_reason(validate({"camera": {"noise_px": 0.5}}, "t")) == "camera noise (seeded per episode in the loop)"
+    noisy = "camera noise (seeded per episode in the loop)"
+    assert vector_reason(validate({"camera": {"noise_px": 0.5}}, "t")) == noisy
     assert "MESM" in vector_reason(validate({"controller": {"law": "mesm", "gain": CONST}}, "t"))
     assert vector_reason(validate({"camera": {"kind": "rendered"}}, "t")) is not None
     items = [{"index": 0, "config": config_to_dict(validate({"camera": {"noise_px": 0.5}}, "t"))}]

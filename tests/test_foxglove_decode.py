@@ -21,8 +21,8 @@ import pytest
 from mcap.writer import Writer
 
 from spjctl.config import load_config
+from spjctl.episode import run_episode
 from spjctl.record import SCHEMAS, T_CMD, T_CTRL, T_EVENT, T_IMAGE, T_OBS, T_TF
-from spjctl.runner import run_episode
 
 HERE = Path(__file__).parent / "foxglove_decode"
 V1_LOG = Path(__file__).parent / "data" / "v1_spjasm_180.mcap"
