@@ -164,6 +164,9 @@ def _read_tree(p: Path, where: str) -> dict:
             raise ConfigError(f"{where}: not an OpenCV YAML/XML/JSON file")
         try:
             tree = _from_node(fs.root())
+        except (UnicodeDecodeError, ValueError, cv2.error, SystemError) as exc:
+            msg = first_error or str(exc).strip().splitlines()[-1][:200]
+            raise ConfigError(f"{where}: not an OpenCV YAML/XML/JSON file ({msg})") from None
         finally:
             fs.release()
     if not isinstance(tree, dict):
@@ -171,20 +174,34 @@ def _read_tree(p: Path, where: str) -> dict:
     return tree
 
 
-def _values(v: object) -> Array | None:
+#: A calibration holds tens of numbers; a field that nests more is not one (YAML aliases can
+#: make a 1 KB file a structure of billions of items: do not walk it).
+MAX_ITEMS = 4096
+
+
+def _values(v: object, budget: list[int] | None = None) -> Array | None:
     """Numbers of a value: a (nested) list, {rows, cols, data} (ROS; OpenCV JSON's type_id), a scalar."""
+    budget = [MAX_ITEMS] if budget is None else budget
+    budget[0] -= 1
+    if budget[0] < 0:
+        return None
     if v is None or isinstance(v, (str, bool)):
         return None
     if isinstance(v, dict):
-        vals = _values(v.get("data"))
+        vals = _values(v.get("data"), budget)
         rows, cols = v.get("rows"), v.get("cols")
         if vals is not None and rows is not None and cols is not None:
             with contextlib.suppress(ValueError, TypeError):
                 return vals.reshape(int(rows), int(cols))
         return vals
     if isinstance(v, list):
-        items = [_values(x) for x in v]
-        if any(x is None for x in items):
+        items = []
+        for x in v:
+            item = _values(x, budget)
+            if item is None:
+                return None
+            items.append(item)
+        if budget[0] < 0:
             return None
         try:
             return np.asarray(items, dtype=np.float64)

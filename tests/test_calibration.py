@@ -163,3 +163,26 @@ def test_no_distortion_is_the_identity() -> None:
     uv = grid(640, 480)
     np.testing.assert_array_equal(c.undistort_px(uv), uv)
     np.testing.assert_allclose(c.normalized(uv)[:, 0], (uv[:, 0] - 320.0) / 600.0, rtol=0, atol=1e-15)
+
+
+def test_hostile_files_end_in_one_line_quickly(tmp_path: Path) -> None:
+    bomb = tmp_path / "bomb.yaml"  # billion laughs: 9 levels of 9 aliases
+    lines = ["a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 9)]
+    lines += ["image_width: 640", "image_height: 480", "camera_matrix: *a8", "distortion_coefficients: *a8"]
+    bomb.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ConfigError, match="missing field"):
+        load_calibration(bomb)
+    binary = tmp_path / "bin.yaml"
+    binary.write_bytes(b"image_width: \xff\xfe\x00 640\n")
+    with pytest.raises(ConfigError, match="not an OpenCV YAML/XML/JSON file"):
+        load_calibration(binary)
+    big = tmp_path / "big.yaml"
+    big.write_bytes(b"#" * (2 << 20))
+    with pytest.raises(ConfigError, match="not a calibration file"):
+        load_calibration(big)
+    inf = tmp_path / "inf.yaml"
+    inf.write_text("image_width: 640\nimage_height: 480\ncamera_matrix: [[.inf, 0, 320], [0, 600, 240], [0, 0, 1]]\n"
+                   "distortion_coefficients: [0, 0, 0, 0, 0]\n")
+    with pytest.raises(ConfigError, match="camera_matrix: not a camera matrix"):
+        load_calibration(inf)

@@ -172,17 +172,24 @@ def test_180_converges_deg_s_on_the_wire_within_the_configured_limit(tmp_path: P
     assert_stopped_once(run, "converged")
 
 
-def test_cli_180_kortex_fake_converges_and_journal_stays_within_limits(tmp_path: Path) -> None:
-    j = tmp_path / "journal.jsonl"
-    r = spjctl("run", "--driver", "kortex-fake", "--log", str(tmp_path / "r.mcap"), "--set", f"robot.fake.journal={j}")
+def test_cli_180_gen3_fake_from_home_converges_within_limits_one_stop(tmp_path: Path) -> None:
+    from spjctl.record import T_OBS, read_log
+
+    j, log = tmp_path / "journal.jsonl", tmp_path / "r.mcap"
+    r = spjctl("run", "--driver", "kortex-fake", "--log", str(log), "--set", f"robot.fake.journal={j}")
     assert r.returncode == 0, r.stderr
     assert "converged" in r.stdout and "loop timing" in r.stdout
+    data = read_log(log)
+    assert data.config["robot"]["model"] in (None, "gen3") and data.config["scenario"]["roll_deg"] == 180.0
+    q_first = np.asarray(data.topic(T_OBS)[0]["q"])  # Kinova's Home, joint 4 read as -130 deg
+    np.testing.assert_allclose(np.degrees(q_first), [0.0, 15.0, 180.0, -130.0, 0.0, 55.0, 90.0], atol=1e-4)
     recs = journal(j)
     cmds = [x for x in recs if x["method"] == "SendJointSpeedsCommand"]
     hw = np.degrees(GEN3.qdot_max)
     assert cmds and all(x["ok"] for x in cmds)
-    assert all(np.all(np.abs(wire_deg(x)) <= hw) for x in cmds)
-    assert [x["method"] for x in recs].count("Stop") == 1
+    assert all(np.all(np.abs(wire_deg(x)) <= hw) for x in cmds)  # every joint, every command
+    methods = [x["method"] for x in recs]
+    assert methods.count("Stop") == 1 and [m for m in methods if m in ("Stop", "SendJointSpeedsCommand")][-1] == "Stop"
 
 
 def test_arm_fault_stops_once(tmp_path: Path) -> None:
