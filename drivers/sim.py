@@ -29,7 +29,7 @@ from drivers._pybullet import pb
 from drivers.cameras import AnalyticCamera, SimCamera, camera_intrinsics
 from drivers.inject import Injector
 from drivers.models import SIM_DRIVER_MODELS, RobotModel, get_model
-from drivers.urdf_gen import urdf_path
+from drivers.urdf_gen import urdf_path, urdf_text
 from spjctl.config import ConfigError, RunConfig
 from spjctl.driver import DriverInfo, DriverModel, Observation, described_by
 from spjctl.geometry import homogeneous, inv_h
@@ -98,6 +98,32 @@ class PyBulletArm:
         self.client = -1
 
 
+_CHECKED: dict[str, tuple[RobotModel, Path]] = {}
+
+
+def _checked_urdf(model: RobotModel) -> Path:
+    """The model's committed URDF, once per process: it must be the one the model generates.
+
+    A missing, damaged or stale file (the model changed, the URDF was not regenerated) would
+    make PyBullet's scene disagree with the model, or PyBullet print C++ errors: one line instead.
+    """
+    hit = _CHECKED.get(model.urdf_file)
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    path = urdf_path(model)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the URDF of model {model.name}: {exc.strerror}") from None
+    if text != urdf_text(model):
+        raise ConfigError(
+            f"{path}: not the URDF model {model.name} generates (damaged or stale); "
+            "regenerate with python -m drivers.urdf_gen"
+        )
+    _CHECKED[model.urdf_file] = (model, path)
+    return path
+
+
 def resolve_model(cfg: RunConfig) -> RobotModel:
     """The model a simulator driver simulates: ``robot.model``, else the entry point's own.
 
@@ -160,7 +186,7 @@ class SimDriver:
             feature_noise=self.inject.feature_noise(cfg.camera.noise_px) if cfg.camera.kind == "analytic" else None,
             injected=self.inject.injected,
         )
-        self.arm = PyBulletArm(urdf_path(model))
+        self.arm = PyBulletArm(_checked_urdf(model))
         self.q = q0
         self._scene_q: Array | None = None  # q the PyBullet arm was last set to
         self._eJe: Array | None = None  # eJe at _eJe_q, computed with the pose in read()

@@ -179,3 +179,22 @@ def test_cli_refuses_a_model_contradicting_the_driver_in_one_line() -> None:
     assert "robot.model: gen3 contradicts driver viper850-sim" in one_line(r.stderr)
     r = spjctl("run", "--set", "robot.model=ur5", "--no-record")
     assert r.returncode == 2 and "robot.model" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_damaged_or_missing_urdf_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import drivers.sim as sim
+    import drivers.urdf_gen as urdf_gen
+
+    model = get_model("gen3-6dof")
+    monkeypatch.setattr(urdf_gen, "URDF_DIR", tmp_path)
+    monkeypatch.setattr(sim, "_CHECKED", {})
+    cfg = _cfg("driver=gen3-6dof-sim")
+    with pytest.raises(ConfigError, match="cannot read the URDF of model gen3-6dof"):
+        make_sim(cfg)
+    (tmp_path / model.urdf_file).write_text("garbage")
+    with pytest.raises(ConfigError, match=r"not the URDF model gen3-6dof generates .* python -m drivers\.urdf_gen"):
+        make_sim(cfg)
+    (tmp_path / model.urdf_file).write_text(urdf_gen.urdf_text(model))
+    drv = make_sim(cfg)
+    assert drv.read().q.size == 6
+    drv.arm.disconnect()  # not back to the per-process pool: its URDF path is this test's
