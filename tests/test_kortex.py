@@ -419,3 +419,15 @@ def test_kortex_drivers_apply_kinovas_limit_tables_value_by_value(tmp_path: Path
         drv.close()
     if model == "gen3":
         assert math.degrees(0.8727) == pytest.approx(50.002, abs=1e-3)
+
+
+@pytest.mark.parametrize(("what", "state"), [("fault_at_s", "ARMSTATE_IN_FAULT"), ("estop_at_s", "ARMSTATE_IN_FAULT")])
+def test_an_arm_in_fault_at_start_is_refused_naming_its_state(tmp_path: Path, what: str, state: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        make_kortex_fake(fake_cfg(tmp_path, f"robot.fake.{what}=0"))
+    assert str(e.value) == (
+        f"robot.ip: the arm at 192.168.1.10:10000 is in {state}: clear the fault (Web App, or "
+        "Base.ClearFaults) and start again"
+    )
+    r = spjctl("run", "--driver", "kortex-fake", "--no-record", "--set", f"robot.fake.{what}=0")
+    assert r.returncode == 2 and f"is in {state}" in one_line(r.stderr)

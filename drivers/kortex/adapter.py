@@ -71,7 +71,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.kortex.transport import KortexApi, load_kortex_api, sub_code_name
+from drivers.kortex.transport import KortexApi, arm_state_name, load_kortex_api, sub_code_name
 from drivers.models import RobotModel, get_model
 from spjctl.config import ConfigError, RunConfig
 from spjctl.driver import DriverInfo, DriverModel, Observation, described_by
@@ -102,6 +102,18 @@ SUB_CODE_HINTS: dict[int, str] = {
 }
 #: Errors_pb2.ROBOT_NOT_MOVING: Stop() refused because the arm is already still.
 ROBOT_NOT_MOVING = 19
+#: Common_pb2.ArmState values in which a run may start (joint speeds are then accepted).
+ARM_READY_STATES = {2: "ARMSTATE_IDLE", 7: "ARMSTATE_SERVOING_READY"}
+#: What to do about the states a run must not start in.
+ARM_STATE_HINTS: dict[int, str] = {
+    4: "clear the fault (Web App, or Base.ClearFaults) and start again",
+    5: "the arm is in maintenance",
+    1: "the arm is still starting up",
+    3: "the arm is still initializing",
+    6: "another client runs it in low-level servoing",
+    8: "the arm is playing a sequence or an action: stop it first",
+    9: "the arm is being moved by hand or joystick: release it first",
+}
 
 
 class KortexFailure(SafetyStop):
@@ -158,7 +170,8 @@ def unwrap_start(raw: Array, q_ref: Array, q_min: Array, q_max: Array) -> Array:
 
 
 def _wrap_pi(a: Array) -> Array:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    with np.errstate(invalid="ignore"):  # non-finite feedback stays NaN: the supervisor names it
+        return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class KortexArm:
@@ -268,7 +281,19 @@ class KortexArm:
             raise KortexFailure("connection_lost", f"{method}: {type(exc).__name__}: {exc}{extra}") from None
 
     def positions_deg(self) -> Array:
-        fb = self._call("RefreshFeedback", self.cyclic.RefreshFeedback, opts=self.opts)
+        return self.positions_from(self._call("RefreshFeedback", self.cyclic.RefreshFeedback, opts=self.opts))
+
+    def start_feedback(self) -> Array:
+        """The first reading: positions, and a refusal (ConfigError) if the arm cannot take joint speeds."""
+        fb = self._call("RefreshFeedback", self.cyclic.RefreshFeedback, opts=self.slow_opts)
+        state = getattr(getattr(fb, "base", None), "active_state", None)
+        if state is not None and int(state) not in ARM_READY_STATES:
+            name = arm_state_name(int(state), self.api.Common_pb2)
+            hint = ARM_STATE_HINTS.get(int(state), "it does not take joint speeds in this state")
+            raise ConfigError(f"robot.ip: the arm at {self.where} is in {name}: {hint}")
+        return self.positions_from(fb)
+
+    def positions_from(self, fb: Any) -> Array:
         act = fb.actuators
         if len(act) != self.n:
             raise KortexFailure(
@@ -414,7 +439,7 @@ class KortexDriver:
         try:
             self.arm = KortexArm(api, cfg, n)
             q_ref = np.asarray(cfg.robot.q0, dtype=np.float64) if cfg.robot.q0 is not None else model.q0
-            raw = np.radians(self.arm.positions_deg())
+            raw = np.radians(self.arm.start_feedback())
             self.q = unwrap_start(raw, q_ref, lo, hi)
             if camera_kind == "opencv":
                 self.camera = self._vision_camera(cfg, target.points_o, default_device)

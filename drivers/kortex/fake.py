@@ -841,6 +841,7 @@ def make_api(network: FakeNetwork) -> KortexApi:
         KServerException=KServerException,
         probe=network.probe,
         Errors_pb2=Errors_pb2,
+        Common_pb2=Common_pb2,
         DeviceManagerClient=DeviceManagerClient,
         VisionConfigClient=VisionConfigClient,
         DeviceConfig_pb2=DeviceConfig_pb2,

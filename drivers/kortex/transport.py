@@ -44,6 +44,8 @@ class KortexApi:
     probe: Callable[[str, int, float], None]
     #: ``Errors_pb2`` (``SubErrorCodes.Name``), when the package has it.
     Errors_pb2: Any = None
+    #: ``Common_pb2`` (``ArmState.Name``), when the package has it.
+    Common_pb2: Any = None
     #: The vision module's services (intrinsics of the colour sensor), when there are any.
     DeviceManagerClient: Any = None
     VisionConfigClient: Any = None
@@ -62,7 +64,7 @@ def load_kortex_api() -> KortexApi:
     try:
         from kortex_api.autogen.client_stubs.BaseClientRpc import BaseClient
         from kortex_api.autogen.client_stubs.BaseCyclicClientRpc import BaseCyclicClient
-        from kortex_api.autogen.messages import Base_pb2, Errors_pb2, Session_pb2
+        from kortex_api.autogen.messages import Base_pb2, Common_pb2, Errors_pb2, Session_pb2
         from kortex_api.Exceptions.KServerException import KServerException
         from kortex_api.RouterClient import RouterClient, RouterClientSendOptions
         from kortex_api.SessionManager import SessionManager
@@ -90,6 +92,7 @@ def load_kortex_api() -> KortexApi:
         KServerException=KServerException,
         probe=tcp_probe,
         Errors_pb2=Errors_pb2,
+        Common_pb2=Common_pb2,
         DeviceManagerClient=DeviceManagerClient,
         VisionConfigClient=VisionConfigClient,
         DeviceConfig_pb2=DeviceConfig_pb2,
@@ -162,3 +165,29 @@ def sub_code_name(sub: int, errors_pb2: Any = None) -> str:
         except (ValueError, AttributeError, TypeError):
             pass  # a code newer than the wheel, or no enum: fall back to the table
     return SUB_ERROR_NAMES.get(int(sub), f"UNKNOWN_SUB_ERROR_{int(sub)}")
+
+
+#: Common_pb2.ArmState (Kinova's API reference, ``enums/Common/ArmState.md``).
+ARM_STATE_NAMES: dict[int, str] = {
+    0: "ARMSTATE_UNSPECIFIED",
+    1: "ARMSTATE_BASE_INITIALIZATION",
+    2: "ARMSTATE_IDLE",
+    3: "ARMSTATE_INITIALIZATION",
+    4: "ARMSTATE_IN_FAULT",
+    5: "ARMSTATE_MAINTENANCE",
+    6: "ARMSTATE_SERVOING_LOW_LEVEL",
+    7: "ARMSTATE_SERVOING_READY",
+    8: "ARMSTATE_SERVOING_PLAYING_SEQUENCE",
+    9: "ARMSTATE_SERVOING_MANUALLY_CONTROLLED",
+    255: "ARMSTATE_RESERVED",
+}
+
+
+def arm_state_name(state: int, common_pb2: Any = None) -> str:
+    """The ArmState name of ``state``: the wheel's enum when given, else the table."""
+    if common_pb2 is not None:
+        try:
+            return str(common_pb2.ArmState.Name(int(state)))
+        except (ValueError, AttributeError, TypeError):
+            pass
+    return ARM_STATE_NAMES.get(int(state), f"UNKNOWN_ARM_STATE_{int(state)}")
