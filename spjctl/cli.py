@@ -84,11 +84,13 @@ def run(
     log: Annotated[Path | None, typer.Option("--log", help="MCAP output path")] = None,
     no_record: Annotated[bool, typer.Option("--no-record", help="Do not write an MCAP log")] = False,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Compute and log commands, never send them")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the --log file if it exists")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Run the servo loop on a driver and record it to MCAP."""
     from spjctl.driver import UnknownDriverError
     from spjctl.episode import run_episode, terminate_as_interrupt
+    from spjctl.record.recorder import LogBusyError, LogCreateError, LogExistsError
 
     extra = []
     if driver:
@@ -100,7 +102,9 @@ def run(
     cfg = resolve_config(config, set_, extra)
     try:
         with terminate_as_interrupt():
-            result, path = run_episode(cfg, log)
+            result, path = run_episode(cfg, log, overwrite=overwrite)
+    except (LogExistsError, LogBusyError, LogCreateError) as exc:
+        raise fail_input(str(exc)) from None
     except UnknownDriverError as exc:
         raise fail_input(str(exc)) from None
     except ConfigError as exc:
@@ -197,18 +201,29 @@ def info(log: LogArg) -> None:
 
 @app.command()
 def recover(src: LogArg, dst: Annotated[Path, typer.Argument(help="finalized MCAP to write")]) -> None:
-    """Rewrite every complete record of a damaged or unfinished log into a finalized one."""
+    """Rewrite every intact record of a damaged or unfinished MCAP file into a finalized one."""
     from spjctl.record import LogError
     from spjctl.record import recover as do_recover
 
     try:
-        data = do_recover(src, dst)
+        rep = do_recover(src, dst)
     except LogError as exc:
         raise fail_input(str(exc)) from None
-    n = sum(len(m) for m in data.messages.values())
-    for p in data.problems:
+    data = rep.data
+    for p in data.problems + data.notes:
         err_console.print(f"[yellow]{p}[/]", highlight=False, soft_wrap=True)
-    console.print(f"recovered {n} messages ({data.chunks_ok} chunks, {data.chunks_bad} damaged) -> {dst}")
+    if rep.dropped_orphans:
+        err_console.print(f"[yellow]{src}: {rep.dropped_orphans} message(s) dropped: their channel's "
+                          "definition was lost[/]", highlight=False, soft_wrap=True)
+    of = f" of the {data.expected_messages} the source's summary counts" if data.expected_messages is not None else ""
+    console.print(f"recovered {rep.written} messages{of} ({data.chunks_ok} chunks read, {data.chunks_bad} damaged, "
+                  f"{rep.attachments} attachments) -> {dst}", highlight=False, soft_wrap=True)
+    if rep.unverified:
+        err_console.print(f"[yellow]{dst}: {rep.unverified} of these messages come from chunks that failed their CRC "
+                          "(kept unverified: one of them holds the damaged byte)[/]", highlight=False, soft_wrap=True)
+    if "spjctl" not in data.metadata:
+        err_console.print(f"[yellow]{src}: no spjctl metadata: not a spjctl log (copied as it is)[/]",
+                          highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -216,12 +231,20 @@ def replay(
     log: LogArg,
     tolerance: Annotated[float, typer.Option(help="max |Δq̇| allowed (rad/s); default exact")] = 0.0,
     resim_: Annotated[bool, typer.Option("--resim", help="re-run the closed loop and compare trajectories")] = False,
+    allow_partial: Annotated[
+        bool, typer.Option("--allow-partial", help="replay what a damaged, truncated or unfinished log holds")
+    ] = False,
 ) -> None:
     """Recompute every recorded command from the log's own config and compare."""
     from spjctl.config import ConfigError as CfgErr
-    from spjctl.record import LogError
+    from spjctl.record import LogError, PartialLogError
+    from spjctl.replay import check_tolerance, resim
     from spjctl.replay import replay as do_replay
-    from spjctl.replay import resim
+
+    try:
+        check_tolerance(tolerance)
+    except ValueError as exc:
+        raise fail_input(str(exc)) from None
 
     try:
         if resim_:
@@ -236,7 +259,11 @@ def replay(
                 err_console.print(f"[red]resim differs from the log[/] {where}")
                 raise typer.Exit(EXIT_FAIL)
             return
-        r = do_replay(log, tolerance)
+        r = do_replay(log, tolerance, allow_partial)
+    except PartialLogError as exc:
+        err_console.print(f"[red]error:[/] {exc} (--allow-partial replays what it holds)", highlight=False,
+                          soft_wrap=True)
+        raise typer.Exit(EXIT_FAIL) from None
     except (LogError, CfgErr) as exc:
         raise fail_input(str(exc)) from None
     console.print(f"replayed {r.steps} steps; max |Δq̇| = {r.max_diff:.3g} rad/s (tolerance {r.tolerance:g})")
@@ -251,6 +278,7 @@ def golden(
 ) -> None:
     """Replay the golden logs in logs/golden/ (or re-record them deliberately)."""
     from spjctl import golden as g
+    from spjctl.record import LogError
 
     t = Table(title="golden logs")
     for col in ("name", "steps" if not rerecord else "outcome", "max |Δq̇|", "status"):
@@ -260,7 +288,12 @@ def golden(
         if rerecord:
             t.add_row(item.name, g.rerecord(item), "", f"wrote {item.log.name}")
             continue
-        r = g.check(item)
+        try:
+            r = g.check(item)
+        except LogError as exc:  # missing, damaged, truncated, unfinished or short
+            failed = True
+            t.add_row(item.name, "-", "-", f"[red]{exc}[/]")
+            continue
         failed |= not r.ok
         status = "[green]ok[/]" if r.ok else f"[red]mismatch at step {r.first_mismatch}[/]"
         t.add_row(item.name, str(r.steps), f"{r.max_diff:.3g}", status)

@@ -8,6 +8,8 @@ log is finalized here.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import os
 import signal
 import time
 from collections.abc import Callable, Iterator
@@ -55,22 +57,44 @@ def run_episode(
     log_path: Path | None = None,
     on_iteration: Callable[[int, float], None] | None = None,
     tap: Callable[[Sink | None], Sink] | None = None,
+    overwrite: bool = False,
 ) -> tuple[RunResult, Path | None]:
     """Run one episode; record it to ``log_path`` (default: ``record.dir``) when enabled.
 
     ``tap`` wraps the sink (the recorder, or None) in one that also sees every
     iteration (the engine's result columns).
-    """
-    driver = make_driver(cfg)
-    path = None
-    try:
-        if not cfg.record.enabled:
-            return run_loop(cfg, driver, tap(None) if tap else None, on_iteration), None
-        from spjctl.record import McapRecorder
 
-        path = log_path or default_log_path(cfg)
-        with McapRecorder(path, cfg, driver.info) as rec:
-            result = run_loop(cfg, driver, tap(rec) if tap else rec, on_iteration)
+    The log file is created and locked before the driver is built (an existing explicit log
+    is refused unless ``overwrite``: :class:`spjctl.record.LogExistsError`; a default name
+    is made unique). A log that fails mid-run ends the run as ``record_failed``.
+    """
+    if not cfg.record.enabled:
+        driver = make_driver(cfg)
+        try:
+            return run_loop(cfg, driver, tap(None) if tap else None, on_iteration), None
+        finally:
+            driver.close()
+    from spjctl.record import McapRecorder
+    from spjctl.record.recorder import open_log
+    from spjctl.sink import RecordError
+
+    explicit = log_path is not None or bool(cfg.record.path)
+    fd, path = open_log(log_path or default_log_path(cfg), overwrite=overwrite, unique=not explicit)
+    try:
+        driver = make_driver(cfg)
+    except BaseException:
+        os.close(fd)
+        raise
+    try:
+        rec = McapRecorder(path, cfg, driver.info, lock_fd=fd)
+        result: RunResult | None = None
+        try:
+            with rec:
+                result = run_loop(cfg, driver, tap(rec) if tap else rec, on_iteration)
+        except RecordError as exc:  # found only when finalizing: the run's outcome says so
+            if result is None:
+                raise
+            result = dataclasses.replace(result, reason="record_failed", detail=str(exc))
         return result, path
     finally:
         driver.close()

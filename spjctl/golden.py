@@ -39,7 +39,7 @@ def rerecord(g: Golden) -> str:
     from spjctl.episode import run_episode
 
     cfg = load_config(g.config)
-    result, _ = run_episode(cfg, g.log)
+    result, _ = run_episode(cfg, g.log, overwrite=True)
     return result.reason
 
 

@@ -21,7 +21,7 @@ from spjctl.driver import Driver
 from spjctl.laws import saturate
 from spjctl.metrics import Metrics, MetricsAccumulator
 from spjctl.safety import SAFETY_REASONS, SafetyStop, Supervisor
-from spjctl.sink import IterationRecord, NullSink, Sink
+from spjctl.sink import IterationRecord, NullSink, RecordError, Sink
 from spjctl.target import Target
 
 REASONS = {
@@ -36,6 +36,7 @@ REASONS = {
     "lost_target": "features invalid for more than camera.hold_frames frames",
     "interrupted": "stopped by a signal or the user",
     "error": "an exception in the driver or the controller",
+    "record_failed": "the log could not be written (disk full, writer gone, file deleted)",
     **SAFETY_REASONS,
 }
 
@@ -171,6 +172,8 @@ def run_loop(
             guard.send(applied)  # not sent in a dry run
             if on_iteration is not None:
                 on_iteration(k, out.err_norm)
+    except RecordError as exc:  # a run that cannot be recorded does not go on
+        reason, detail = "record_failed", str(exc)
     except SafetyStop as exc:
         reason, detail = exc.reason, exc.detail
     except KeyboardInterrupt as exc:

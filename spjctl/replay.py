@@ -9,6 +9,7 @@ whole episode from the recorded config and seed and compares trajectories.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +18,7 @@ import orjson
 
 from spjctl.config import RunConfig, validate
 from spjctl.controller import Controller
-from spjctl.record import T_CMD, T_EVENT, T_OBS, LogData, LogError, read_log
+from spjctl.record import T_CMD, T_EVENT, T_OBS, LogData, LogError, PartialLogError, read_log
 from spjctl.target import Target
 
 
@@ -86,12 +87,25 @@ def resim_config(data: LogData) -> RunConfig:
     )
 
 
-def replay(path: str | Path, tolerance: float = 0.0) -> ReplayReport:
-    """Recompute every recorded command; ``tolerance`` is on max |difference| (rad/s)."""
-    data = read_log(path, {T_OBS, T_CMD})
+def check_tolerance(tolerance: float) -> None:
+    if not (math.isfinite(tolerance) and tolerance >= 0.0):
+        raise ValueError(f"--tolerance must be a finite number >= 0 (got {tolerance!r})")
+
+
+def replay(path: str | Path, tolerance: float = 0.0, allow_partial: bool = False) -> ReplayReport:
+    """Recompute every recorded command; ``tolerance`` is on max |difference| (rad/s).
+
+    A log that does not hold a whole run (damaged, truncated, never finalized, short) raises
+    :class:`PartialLogError` unless ``allow_partial``: replaying part of a run must be asked for.
+    """
+    check_tolerance(tolerance)
+    data = read_log(path, {T_OBS, T_CMD, T_EVENT})
     problem = data.check_version()
     if problem:
         raise LogError(problem)
+    partial = data.partial()
+    if partial and not allow_partial:
+        raise PartialLogError(f"partial log: {partial}")
     cfg = log_config(data)
     ctrl = controller_from_log(data, cfg)
     obs_msgs, cmd_msgs = data.topic(T_OBS), data.topic(T_CMD)

@@ -36,3 +36,8 @@ class NullSink:
 
     def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
         pass
+
+
+class RecordError(Exception):
+    """The sink cannot record any more (disk full, writer gone, file deleted): the run must
+    stop, with reason ``record_failed``; a run that cannot be recorded does not go on."""

@@ -6,7 +6,7 @@
 - :mod:`spjctl.record.reader`: :func:`read_log` and :func:`recover`.
 """
 
-from spjctl.record.reader import LogData, LogError, read_log, recover
+from spjctl.record.reader import LogData, LogError, PartialLogError, RecoverReport, read_log, recover
 from spjctl.record.recorder import McapRecorder
 from spjctl.record.schemas import (
     MAGIC,
@@ -34,6 +34,8 @@ __all__ = [
     "LogData",
     "LogError",
     "McapRecorder",
+    "PartialLogError",
+    "RecoverReport",
     "read_log",
     "recover",
     "versions",

@@ -2,7 +2,8 @@
 
 :func:`read_log` walks the file record by record, decompresses each chunk on its own and
 keeps going past a damaged chunk, so a truncated file, a file without a summary or one with
-a flipped byte still yields every complete chunk. Problems are collected as one-line strings.
+a flipped byte still yields every chunk that passes its CRC (:mod:`spjctl.record.scan`
+resynchronizes after a damaged record). Problems are collected as one-line strings.
 """
 
 from __future__ import annotations
@@ -12,16 +13,19 @@ from pathlib import Path
 from typing import Any
 
 import orjson
-from mcap.records import Channel, Chunk, Footer, Message, Metadata
-from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from spjctl import __version__
-from spjctl.record.schemas import MAGIC, SCHEMA_VERSION, SCHEMAS, T_EVENT, _dumps, restore
+from spjctl.record.scan import Scan, scan_bytes
+from spjctl.record.schemas import MAGIC, SCHEMA_VERSION, T_EVENT, T_OBS, restore
 
 
 class LogError(Exception):
     """A log that cannot be used at all (not MCAP, unreadable)."""
+
+
+class PartialLogError(LogError):
+    """A log that does not hold a whole run (replay and golden refuse it unless asked)."""
 
 
 @dataclass
@@ -34,6 +38,8 @@ class LogData:
     problems: list[str] = field(default_factory=list)
     chunks_ok: int = 0
     chunks_bad: int = 0
+    expected_messages: int | None = None  # the summary's statistics, when the summary is intact
+    notes: list[str] = field(default_factory=list)  # not problems: e.g. channels that are not JSON
 
     @property
     def schema_version(self) -> int | None:
@@ -45,7 +51,13 @@ class LogData:
         meta = self.metadata.get("spjctl")
         if meta is None or "config" not in meta:
             raise LogError(f"{self.path}: no spjctl metadata (config) in this log")
-        return orjson.loads(meta["config"])
+        try:
+            cfg = orjson.loads(meta["config"])
+        except orjson.JSONDecodeError as exc:
+            raise LogError(f"{self.path}: metadata spjctl.config is not valid JSON ({exc})") from None
+        if not isinstance(cfg, dict):
+            raise LogError(f"{self.path}: metadata spjctl.config is not a mapping")
+        return cfg
 
     def topic(self, name: str) -> list[dict[str, Any]]:
         return self.messages.get(name, [])
@@ -53,6 +65,24 @@ class LogData:
     def end_event(self) -> dict[str, Any] | None:
         ends = [e for e in self.topic(T_EVENT) if e.get("kind") == "end"]
         return ends[-1] if ends else None
+
+    def partial(self) -> str | None:
+        """Why this log does not hold a whole run, in one line (None when it does): damaged or
+        truncated, never finalized, no end event, or fewer observations than its iterations.
+        The /spjctl/events topic must have been read."""
+        if self.problems:
+            more = f" (and {len(self.problems) - 1} more problem(s))" if len(self.problems) > 1 else ""
+            return self.problems[0] + more
+        if not self.complete:
+            return f"{self.path}: file was not finalized (no footer)"
+        end = self.end_event()
+        if end is None:
+            return f"{self.path}: no end event: the run's end was not recorded"
+        metrics = (end.get("data") or {}).get("metrics") or {}
+        n_obs, n_it = len(self.topic(T_OBS)), metrics.get("iterations")
+        if isinstance(n_it, int) and n_obs < n_it:
+            return f"{self.path}: ends before its recorded iteration count ({n_obs} observations, {n_it} iterations)"
+        return None
 
     def check_version(self) -> str | None:
         v = self.schema_version
@@ -67,75 +97,48 @@ class LogData:
 
 
 def read_log(path: str | Path, topics: set[str] | None = None) -> LogData:
-    """Read every complete record of an MCAP file, tolerating damage.
+    """Read every record of an MCAP file that passes its checks (:mod:`spjctl.record.scan`).
 
     Raises :class:`LogError` only when the file is unreadable or not MCAP.
     """
     p = Path(path)
-    try:
-        f = open(p, "rb")
-    except OSError as exc:
-        raise LogError(f"{p}: cannot open: {exc.strerror}") from None
-    with f:
-        if f.read(len(MAGIC)) != MAGIC:
-            raise LogError(f"{p}: not an MCAP file (bad magic bytes)")
-        f.seek(0)
-        data = LogData(p)
-        channels: dict[int, str] = {}
-        raw: list[Message] = []  # decoded at the end: a channel may be defined only in the summary
-        reader = StreamReader(f, emit_chunks=True, record_size_limit=1 << 30)
-        records = reader.records
-        while True:
-            try:
-                rec = next(records)
-            except StopIteration:
-                break
-            except Exception as exc:  # truncated tail: EndOfFile, struct.error, length limits, ...
-                data.problems.append(
-                    f"{p}: file ends inside a record near byte {f.tell()} ({type(exc).__name__}); "
-                    f"kept {data.chunks_ok} complete chunk(s)"
-                )
-                break
-            if isinstance(rec, Chunk):
-                try:
-                    inner = breakup_chunk(rec, validate_crc=True)
-                except Exception as exc:
-                    data.chunks_bad += 1
-                    data.problems.append(
-                        f"{p}: damaged chunk (log time {rec.message_start_time}-{rec.message_end_time} ns) "
-                        f"skipped: {type(exc).__name__}: {exc}"
-                    )
-                    continue
-                data.chunks_ok += 1
-                for r in inner:
-                    _take(r, data, channels, raw)
-            elif isinstance(rec, Footer):
-                data.complete = True
-            else:
-                _take(rec, data, channels, raw)
-        if not data.complete and not data.problems:
-            data.problems.append(f"{p}: file was not finalized (no footer)")
-    _decode(raw, data, channels, topics)
+    data, _ = _read(p, topics)
     return data
 
 
-def _take(r: Any, data: LogData, channels: dict[int, str], raw: list[Message]) -> None:
-    if isinstance(r, Channel):
-        channels[r.id] = r.topic
-    elif isinstance(r, Message):
-        raw.append(r)
-    elif isinstance(r, Metadata):
-        data.metadata[r.name] = dict(r.metadata)
+def _read(p: Path, topics: set[str] | None) -> tuple[LogData, Scan]:
+    try:
+        raw = p.read_bytes()
+    except IsADirectoryError:
+        raise LogError(f"{p}: is a folder, not a log") from None
+    except OSError as exc:
+        raise LogError(f"{p}: cannot open: {exc.strerror}") from None
+    if not raw.startswith(MAGIC):
+        raise LogError(f"{p}: not an MCAP file (bad magic bytes)")
+    sc = scan_bytes(raw)
+    data = LogData(p, complete=sc.complete, chunks_ok=sc.chunks_ok, chunks_bad=sc.chunks_bad)
+    data.problems = [f"{p}: {line}" for line in sc.problems]
+    if not sc.complete and not sc.problems:
+        data.problems.append(f"{p}: file was not finalized (no footer)")
+    data.expected_messages = sc.statistics.message_count if sc.statistics is not None else None
+    for m in sc.metadata:
+        data.metadata[m.name] = dict(m.metadata)
+    _decode(sc, data, topics)
+    return data, sc
 
 
-def _decode(raw: list[Message], data: LogData, channels: dict[int, str], topics: set[str] | None) -> None:
-    orphans = 0
-    for r in raw:
-        topic = channels.get(r.channel_id)
-        if topic is None:
+def _decode(sc: Scan, data: LogData, topics: set[str] | None) -> None:
+    orphans = foreign = 0
+    for r in sc.messages:
+        ch = sc.channels.get(r.channel_id)
+        if ch is None:
             orphans += 1
             continue
+        topic = ch.topic
         if topics is not None and topic not in topics:
+            continue
+        if ch.message_encoding != "json":
+            foreign += 1
             continue
         try:
             msg = orjson.loads(r.data)
@@ -148,30 +151,65 @@ def _decode(raw: list[Message], data: LogData, channels: dict[int, str], topics:
         data.log_times.setdefault(topic, []).append(r.log_time)
     if orphans:
         data.problems.append(f"{data.path}: {orphans} message(s) on channels whose definition was lost")
+    if foreign:
+        data.notes.append(f"{data.path}: {foreign} message(s) on channels that are not JSON (not decoded)")
 
 
-def recover(src: str | Path, dst: str | Path) -> LogData:
-    """Rewrite every complete record of ``src`` into a finalized MCAP ``dst``."""
-    data = read_log(src)
-    dst = Path(dst)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    with open(dst, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
+@dataclass
+class RecoverReport:
+    data: LogData  # what was read from the source
+    written: int  # messages in the output, counted by the official reader on the written file
+    dropped_orphans: int  # messages whose channel definition was lost (cannot be written)
+    attachments: int
+    unverified: int  # messages kept from chunks that failed their CRC
+
+
+def recover(src: str | Path, dst: str | Path) -> RecoverReport:
+    """Rewrite every record of ``src`` that passes its checks into a finalized MCAP ``dst``.
+
+    Any MCAP file: schemas, channels, messages (their bytes as they are), metadata and
+    attachments are copied, whatever the encodings. Messages on a channel whose Channel
+    record was lost cannot be written and are counted. The output is read back with the
+    official reader; ``written`` is its count.
+    """
+    from mcap.reader import make_reader
+
+    src, dst = Path(src), Path(dst)
+    if dst.resolve() == src.resolve():
+        raise LogError(f"{dst}: the output must not be the damaged file itself")
+    data, sc = _read(src, None)
+    try:
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        f = open(dst, "wb")
+    except OSError as exc:
+        raise LogError(f"{dst}: cannot write: {exc.strerror}") from None
+    orphans = 0
+    with f:
+        w = Writer(f, compression=CompressionType.ZSTD, enable_data_crcs=True)
         w.start(profile="", library=f"spjctl {__version__} (recovered)")
-        ch: dict[str, int] = {}
-        for topic, (name, schema) in SCHEMAS.items():
-            sid = w.register_schema(name=name, encoding="jsonschema", data=_dumps(schema))
-            ch[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-        for name, meta in data.metadata.items():
-            w.add_metadata(name, meta)
-        merged = []
-        for topic, msgs in data.messages.items():
-            if topic not in ch:
+        schema_ids: dict[int, int] = {0: 0}
+        for sid, sch in sorted(sc.schemas.items()):
+            schema_ids[sid] = w.register_schema(name=sch.name, encoding=sch.encoding, data=sch.data)
+        channel_ids: dict[int, int] = {}
+        for cid, ch in sorted(sc.channels.items()):
+            channel_ids[cid] = w.register_channel(
+                topic=ch.topic,
+                message_encoding=ch.message_encoding,
+                schema_id=schema_ids.get(ch.schema_id, 0),
+                metadata=dict(ch.metadata),
+            )
+        for m in sc.metadata:
+            w.add_metadata(m.name, dict(m.metadata))
+        for a in sc.attachments:
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for r in sorted(sc.messages + sc.unverified, key=lambda m: m.log_time):
+            cid = channel_ids.get(r.channel_id)
+            if cid is None:
+                orphans += 1
                 continue
-            for i, (m, t) in enumerate(zip(msgs, data.log_times[topic], strict=True)):
-                merged.append((t, topic, i, m))
-        merged.sort(key=lambda x: (x[0], list(SCHEMAS).index(x[1]), x[2]))
-        for t, topic, i, m in merged:
-            w.add_message(ch[topic], log_time=t, data=_dumps(m), publish_time=t, sequence=i)
+            w.add_message(cid, log_time=r.log_time, data=r.data, publish_time=r.publish_time, sequence=r.sequence)
         w.finish()
-    return data
+    with open(dst, "rb") as f:
+        summary = make_reader(f).get_summary()
+    written = summary.statistics.message_count if summary is not None and summary.statistics else 0
+    return RecoverReport(data, written, orphans, len(sc.attachments), len(sc.unverified))

@@ -11,6 +11,7 @@ import os
 import pickle
 import signal
 import threading
+import time
 import traceback
 from pathlib import Path
 from typing import Any
@@ -263,6 +264,16 @@ def _pack(rows: list[tuple[tuple[Any, ...], tuple[Any, ...]]]) -> tuple[list[Any
     return heads, sizes, b"".join(parts)
 
 
+def error_text(exc: BaseException) -> str:
+    """One line naming what went wrong with the file (errno name for OS errors)."""
+    if isinstance(exc, OSError) and exc.errno is not None:
+        import errno as _errno
+
+        name = _errno.errorcode.get(exc.errno, str(exc.errno))
+        return f"{exc.strerror or exc} ({name})"
+    return f"{type(exc).__name__}: {exc}"
+
+
 def _all_finite(sizes: list[Any], blob: bytes) -> bool:
     """Whether every float of a packed batch is finite (one pass over the whole buffer)."""
     if not np.isfinite(np.frombuffer(blob, dtype=np.float64)).all():
@@ -330,6 +341,8 @@ class _WriterProcess:
         self.rx = Connection(r_ack, writable=False)
         self.lock = threading.Lock()
         self.next_id = 0
+        self.errors: dict[int, str] = {}  # rid -> the first error of that log
+        self.acks: dict[int, str | None] = {}
 
     def alive(self) -> bool:
         if self.owner != os.getpid():
@@ -342,10 +355,26 @@ class _WriterProcess:
     def send(self, msg: tuple[Any, ...]) -> None:
         self.tx.send_bytes(pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL))
 
-    def wait_ack(self, timeout: float) -> Any:
-        if not self.rx.poll(timeout):
-            raise TimeoutError(f"the log writer process did not answer within {timeout:.0f} s")
-        return pickle.loads(self.rx.recv_bytes())
+    def poll(self, timeout: float = 0.0) -> None:
+        """Take the child's messages that have arrived: ("e", rid, error) as soon as a log
+        fails, ("a", rid, error | None) when a log was closed."""
+        while self.rx.poll(timeout):
+            kind, rid, err = pickle.loads(self.rx.recv_bytes())
+            if kind == "e":
+                self.errors.setdefault(rid, err)
+            else:
+                self.acks[rid] = err
+            timeout = 0.0
+
+    def wait_ack(self, rid: int, timeout: float) -> Any:
+        deadline = time.monotonic() + timeout
+        while rid not in self.acks:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"the log writer process did not answer within {timeout:.0f} s")
+            self.poll(left)
+        self.errors.pop(rid, None)
+        return self.acks.pop(rid)
 
     def kill(self) -> None:
         try:
@@ -392,16 +421,21 @@ def _serve(rx: Any, tx: Any) -> None:
                         w.row(head, arrays, finite)
                     for op in tail:
                         w.apply(op)
+                    w.check()  # a write error inside the SDK's log() raises nowhere else
         except Exception as exc:
-            errors.setdefault(rid, f"{type(exc).__name__}: {exc}")
+            first = rid not in errors
+            errors.setdefault(rid, error_text(exc))
             w = writers.pop(rid, None)
             if w is not None:
                 with contextlib.suppress(Exception):
                     w.finish()
+            if first:  # tell the loop at once: a run that cannot be recorded must stop
+                with contextlib.suppress(OSError):
+                    tx.send_bytes(pickle.dumps(("e", rid, errors[rid])))
         if closing:
             writers.pop(rid, None)
             try:
-                tx.send_bytes(pickle.dumps(errors.pop(rid, None)))
+                tx.send_bytes(pickle.dumps(("a", rid, errors.pop(rid, None))))
             except OSError:
                 pass
     for w in writers.values():  # the loop's process is gone: finalize what it sent

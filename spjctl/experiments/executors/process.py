@@ -40,7 +40,7 @@ def run_item(item: dict[str, Any], thresholds: list[float] | None = None) -> dic
             taps.append(ExtrasSink(list(thresholds or item.get("thresholds") or []), inner))
             return taps[-1]
 
-        result, path = run_episode(cfg, log, tap=tap)
+        result, path = run_episode(cfg, log, tap=tap, overwrite=True)  # the engine owns its folder (--resume)
         out.update(reason=result.reason, detail=result.detail, metrics=result.metrics.to_dict(),
                    log=str(path or ""), extras=taps[0].extras() if taps else None)
     except ConfigError as exc:
