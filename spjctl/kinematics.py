@@ -285,5 +285,39 @@ def _pose_and_jacobian(
     return fMe, np.array(out).T
 
 
+def urdf_fk_and_jacobian(chain: URDFChain, q: Array) -> tuple[Array, Array, Array]:
+    """Batched :meth:`URDFChain.fMe_eJe`: (fRe (B,3,3), fte (B,3), eJe (B,6,n)) at q (B, n).
+
+    For B episodes stepped together (the vectorized executor): frame i = frame i-1 . O_i .
+    Rz(s_i q_i), columns [z_i x (p_e - p_i); z_i] turned into e; the same return shape as
+    the executor's DH form, so either chain kind can be stepped in bulk.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    B = q.shape[0]
+    R = np.broadcast_to(chain.base[:3, :3], (B, 3, 3)).copy()
+    p = np.broadcast_to(chain.base[:3, 3], (B, 3)).copy()
+    zs, ps = [], []
+    for i, j in enumerate(chain.joints):
+        O = j.origin
+        p = p + R @ O[:3, 3]
+        R = R @ O[:3, :3]
+        zs.append(R[:, :, 2] * j.axis_sign)
+        ps.append(p)
+        th = j.axis_sign * q[:, i]
+        c, s = np.cos(th), np.sin(th)
+        Rz = np.zeros((B, 3, 3))
+        Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+        R = R @ Rz
+    Re = R @ chain.tool[:3, :3]
+    pe = p + R @ chain.tool[:3, 3]
+    Z = np.stack(zs, axis=2)  # (B, 3, n)
+    P = pe[:, :, None] - np.stack(ps, axis=2)
+    ReT = np.swapaxes(Re, 1, 2)
+    J = np.empty((B, 6, chain.n))
+    J[:, :3] = ReT @ np.cross(Z, P, axis=1)
+    J[:, 3:] = ReT @ Z
+    return Re, pe, J
+
+
 #: What a kinematic model's chain offers (both chain kinds above).
 KinematicChain = DHChain | URDFChain

@@ -283,3 +283,18 @@ def test_spjasm_converges_from_home_within_the_speed_limits(driver: str, roll: f
     assert 0 < res.metrics.rfm_iterations < res.metrics.iterations
     peak = np.max(np.abs(np.array(sink.applied)), axis=0)
     assert np.all(peak <= limit * (1 + 1e-12))
+
+
+@pytest.mark.parametrize("name", ["gen3", "gen3-6dof"])
+def test_batched_kinematics_equal_the_single_ones(name: str) -> None:
+    from spjctl.kinematics import urdf_fk_and_jacobian
+
+    m = get_model(name)
+    Q = random_q(name, 16, seed=21)
+    fRe, fte, J = urdf_fk_and_jacobian(m.chain, Q)
+    assert fRe.shape == (16, 3, 3) and fte.shape == (16, 3) and J.shape == (16, 6, m.n)
+    for b, q in enumerate(Q):
+        fMe, Jb = m.chain.fMe_eJe(q)
+        np.testing.assert_allclose(fRe[b], fMe[:3, :3], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(fte[b], fMe[:3, 3], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(J[b], Jb, rtol=0, atol=1e-14)
