@@ -818,7 +818,7 @@ def make_api(network: FakeNetwork) -> KortexApi:
         def __init__(self, router: RouterClient) -> None:
             self.router = router
 
-        def ReadAllDevices(self, options=None) -> DeviceHandles:
+        def ReadAllDevices(self, deviceId: int = 0, options=None) -> DeviceHandles:
             return self.router.rpc("ReadAllDevices", options, lambda a: a.devices())
 
     class VisionConfigClient:
