@@ -305,6 +305,9 @@ def golden(
 ExecutorOpt = Annotated[
     str, typer.Option("--executor", help="auto (vectorized where it applies) | vectorized | process | dask")
 ]
+ChunkOpt = Annotated[
+    int | None, typer.Option("--chunk", help="episodes per task (vectorized / Dask); default from the size")
+]
 SchedulerOpt = Annotated[
     str | None, typer.Option("--scheduler", help="Dask scheduler ADDRESS, or 'local' for a LocalCluster")
 ]
@@ -324,11 +327,12 @@ def batch(
     record: Annotated[
         bool | None, typer.Option("--record/--no-record", help="one MCAP per episode (default: the configs')")
     ] = None,
+    chunk: ChunkOpt = None,
 ) -> None:
     """Run an experiment (base config x grid x variants) in parallel; write results.csv/.md, logs, plots."""
     from spjctl.experiments.frontend import batch_command
 
-    batch_command(experiment, workers, resume, dry_run, plots, out, set_ or [], scheduler, executor, record)
+    batch_command(experiment, workers, resume, dry_run, plots, out, set_ or [], scheduler, executor, record, chunk)
 
 
 @app.command()
@@ -389,12 +393,13 @@ def sweep(
     plots: Annotated[str, typer.Option("--plots", help="all | none (heat maps)")] = "all",
     executor: ExecutorOpt = "auto",
     resume: Annotated[bool, typer.Option("--resume", help="keep finished rows of --out, run the rest")] = False,
+    chunk: ChunkOpt = None,
 ) -> None:
     """Convergence-basin map: one episode per (law, x, y); CSV + heat-map PNGs."""
     from spjctl.experiments.frontend import sweep_command
 
     sweep_command(spec, x, y, laws, config, set_ or [], out, workers, scheduler, record, dry_run, replot_, plots,
-                  executor, resume)
+                  executor, resume, chunk)
 
 
 def main() -> None:  # pragma: no cover

@@ -59,8 +59,9 @@ def format_value(v: Any) -> str:
 def slug(text: str) -> str:
     """A file-name-safe id: never a path separator, never '..' or '.' alone."""
     s = text.replace("°", "deg").replace("α", "alpha").replace("ε", "eps").replace("λ", "lam")
-    s = re.sub(r"[^A-Za-z0-9.+-]+", "_", s).strip("_")
-    s = re.sub(r"\.{2,}", "_", s).strip(".")
+    s = re.sub(r"[^A-Za-z0-9.+-]+", "_", s)
+    s = re.sub(r"\.{2,}", "_", s)  # no '..' anywhere
+    s = re.sub(r"_+", "_", s).strip("_.")
     return s[:80] or "x"
 
 
@@ -200,8 +201,6 @@ def check(exp: Experiment) -> None:
         if label in labels:
             raise SweepError(f"{src}: two rows share the label {label[:80]!r}; give cases distinct names")
         labels.add(label)
-        if len(labels) > VALIDATE_ALL:
-            break
     for var in exp.variants:
         for key in var.paper:
             if key not in labels:

@@ -36,9 +36,11 @@ def _fail(msg: str, code: int = EXIT_INPUT) -> typer.Exit:
     return typer.Exit(code)
 
 
-def _check_options(workers: int | None, executor: str, scheduler: str | None) -> None:
-    if workers is not None and workers < 1:
-        raise _fail(f"--workers: must be >= 1 (got {workers})")
+def _check_options(workers: int | None, executor: str, scheduler: str | None, chunk: int | None = None) -> None:
+    if workers is not None and not 1 <= workers <= 1024:
+        raise _fail(f"--workers: must be 1..1024 (got {workers})")
+    if chunk is not None and not 1 <= chunk <= 100_000:
+        raise _fail(f"--chunk: must be 1..100000 episodes (got {chunk})")
     if executor not in EXECUTORS:
         raise _fail(f"--executor: {executor[:40]!r} is not one of {', '.join(EXECUTORS)}")
     if executor == "dask" and not scheduler:
@@ -51,7 +53,7 @@ def _progress() -> Progress:
 
 
 def _run(exp: Experiment, out: Path, executor: str, workers: int | None, scheduler: str | None, resume: bool,
-         record: bool | None, render: Any, label: str) -> Summary:
+         record: bool | None, render: Any, label: str, chunk: int | None = None) -> Summary:
     progress = _progress()
     with progress:
         task = progress.add_task(label, total=exp.size, last="")
@@ -65,7 +67,8 @@ def _run(exp: Experiment, out: Path, executor: str, workers: int | None, schedul
 
         try:
             return run_experiment(exp, out, executor=executor, workers=workers, scheduler=scheduler,  # type: ignore[arg-type]
-                                  resume=resume, record=record, on_row=on_row, on_fallback=on_fallback, render=render)
+                                  resume=resume, record=record, on_row=on_row, on_fallback=on_fallback, render=render,
+                                  chunk_size=chunk)
         except KeyboardInterrupt:
             progress.stop()
             err_console.print(f"[yellow]interrupted; finished episodes are in {out}/results.csv — "
@@ -104,12 +107,12 @@ def _exit_on_failures(s: Summary) -> None:
 
 def batch_command(experiment: Path, workers: int | None, resume: bool, dry_run: bool, plots: str | None,
                   out: Path | None, overrides: list[str], scheduler: str | None = None, executor: str = "auto",
-                  record: bool | None = None) -> None:
+                  record: bool | None = None, chunk: int | None = None) -> None:
     from spjctl.experiments.render.figures import select_plots
     from spjctl.experiments.render.figures import write_plots as write_figures
     from spjctl.experiments.render.markdown import results_markdown, summary_table
 
-    _check_options(workers, executor, scheduler)
+    _check_options(workers, executor, scheduler, chunk)
     try:
         exp = load_experiment(experiment, overrides)
         plot_ids = select_plots(exp, plots)
@@ -144,7 +147,7 @@ def batch_command(experiment: Path, workers: int | None, resume: bool, dry_run: 
         tmp.write_text(results_markdown(exp, rows, command))
         tmp.replace(out / "results.md")
 
-    s = _run(exp, out_dir, executor, workers, scheduler, resume, record, render, exp.name)
+    s = _run(exp, out_dir, executor, workers, scheduler, resume, record, render, exp.name, chunk)
     from spjctl.experiments.render.csv import read_rows
 
     rows = {r["id"]: r for r in read_rows(out_dir / "results.csv")}
@@ -168,10 +171,10 @@ def _guard_out(out: Path) -> None:
 def sweep_command(spec: Path | None, x: str | None, y: str | None, laws: str | None, config: Path | None,
                   overrides: list[str], out: Path, workers: int | None, scheduler: str | None, record: bool,
                   dry_run: bool, replot_: bool, plots: str = "all", executor: str = "auto",
-                  resume: bool = False) -> None:
+                  resume: bool = False, chunk: int | None = None) -> None:
     from spjctl.experiments.render.heatmap import replot
 
-    _check_options(workers, executor, scheduler)
+    _check_options(workers, executor, scheduler, chunk)
     if plots not in ("all", "none"):
         raise _fail(f"--plots: expected all or none (got {plots[:40]!r})")
     if replot_:
@@ -196,7 +199,7 @@ def sweep_command(spec: Path | None, x: str | None, y: str | None, laws: str | N
         if plots == "all" and s.episodes + s.skipped == exp.size:
             s.pngs = write_plots(exp, grid, out)
 
-    s = _run(exp, out, executor, workers, scheduler, resume, record, render, "sweep")
+    s = _run(exp, out, executor, workers, scheduler, resume, record, render, "sweep", chunk)
     t = Table(title=f"sweep: {s.episodes} episodes in {s.seconds:.2f} s ({s.executor})")
     for c in ("law", "converged", "median iterations", "max |q̇| cmd", "max retreat (conv.)", "failures"):
         t.add_column(c, justify="left" if c in ("law", "failures") else "right")

@@ -105,8 +105,9 @@ def run_experiment(
     out.mkdir(parents=True, exist_ok=True)
     n_workers = workers or default_workers()
     summ = Summary(out)
-    if scheduler and executor != "process":
-        executor = "dask"
+    # --scheduler means Dask; its tasks are chunks, stepped vectorized unless --executor process.
+    use_dask = bool(scheduler) or executor == "dask"
+    vectorize = executor != "process"
     prev = previous_rows(out) if resume else {}
     store = RowStore(out, columns(exp), exp.size, prev)
     grid = Grid.empty(exp.size)
@@ -136,18 +137,18 @@ def run_experiment(
                 it["config"] = {**it["config"], "record": {**it["config"].get("record", {}), "enabled": False}}
             eps_by_index[ep.index] = ep
             todo_count[0] += 1
-            if executor == "process":
+            if not vectorize and not use_dask:
                 it["thresholds"] = thresholds
                 yield it
                 continue
             buf = buffers.setdefault(ep.law, [])
             buf.append(it)
             if len(buf) >= size:
-                yield {"chunk": buf, "vectorize": True, "thresholds": thresholds}
+                yield {"chunk": buf, "vectorize": vectorize, "thresholds": thresholds}
                 buffers[ep.law] = []
         for buf in buffers.values():
             if buf:
-                yield {"chunk": buf, "vectorize": True, "thresholds": thresholds}
+                yield {"chunk": buf, "vectorize": vectorize, "thresholds": thresholds}
 
     def take(res: dict[str, Any]) -> None:
         ep = eps_by_index.pop(int(res["index"]))
@@ -172,10 +173,10 @@ def run_experiment(
             on_row(row, summ.episodes, exp.size - summ.skipped)
 
     t0 = time.perf_counter()  # wall time for the user only; never enters the numbers
-    summ.executor = {"dask": f"dask ({scheduler})", "process": f"process ({n_workers} workers)"}.get(
-        executor, f"vectorized ({n_workers} workers)")
+    summ.executor = (f"dask ({scheduler or 'local'})" if use_dask else
+                     f"{'vectorized' if vectorize else 'process'} ({n_workers} workers)")
     try:
-        if executor == "dask":
+        if use_dask:
             from spjctl.experiments.executors.dask import DaskLost, run_items_dask
 
             try:

@@ -13,6 +13,8 @@ by the engine, and ``--resume`` runs the rest.
 
 from __future__ import annotations
 
+import logging
+import os
 from collections.abc import Iterable, Iterator
 from typing import Any
 
@@ -21,6 +23,10 @@ from spjctl.experiments.spec import SweepError
 
 class DaskLost(RuntimeError):  # noqa: N818 - the run lost its cluster
     """The Dask scheduler or a task was lost; the rows so far are kept."""
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
 
 
 def run_items_dask(
@@ -33,6 +39,13 @@ def run_items_dask(
         raise SweepError("--scheduler needs Dask: pip install -e '.[dask]'") from None
     from spjctl.experiments.executors.process import default_workers, run_chunk, run_item
 
+    # distributed logs connection trouble on stderr line by line; the run reports it once, named.
+    for name in ["distributed", *logging.root.manager.loggerDict]:
+        if name.startswith("distributed"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+    env_timeout = os.environ.get("SPJCTL_DASK_CONNECT_TIMEOUT", "")
+    if env_timeout.replace(".", "", 1).isdigit():
+        connect_timeout = float(env_timeout)
     cluster = None
     if scheduler == "local":
         cluster = LocalCluster(
@@ -48,7 +61,7 @@ def run_items_dask(
         try:
             client = Client(scheduler, timeout=connect_timeout)
         except (OSError, TimeoutError, ValueError, TypeError) as exc:
-            raise SweepError(f"--scheduler {scheduler[:80]}: cannot connect ({str(exc)[:200]})") from None
+            raise SweepError(f"--scheduler {scheduler[:80]}: cannot connect ({_one_line(exc)})") from None
     try:
         slots = max(1, sum(client.nthreads().values()))
         window = 2 * slots
@@ -69,7 +82,7 @@ def run_items_dask(
             try:
                 res = fut.result()
             except Exception as exc:  # a lost worker/task (KilledWorker, CancelledError, comm errors)
-                raise DaskLost(f"dask: a task was lost ({type(exc).__name__}: {str(exc)[:200]})") from None
+                raise DaskLost(f"dask: a task was lost ({_one_line(exc)})") from None
             fut.release()
             inflight -= 1
             yield from (res if isinstance(res, list) else [res])
@@ -78,7 +91,7 @@ def run_items_dask(
                 submit(nxt)
                 inflight += 1
     except OSError as exc:
-        raise DaskLost(f"dask: lost the scheduler ({type(exc).__name__}: {str(exc)[:200]})") from None
+        raise DaskLost(f"dask: lost the scheduler ({_one_line(exc)})") from None
     finally:
         try:
             client.close(timeout=5)
