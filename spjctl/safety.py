@@ -260,7 +260,7 @@ class Supervisor:
                 "joint_limit",
                 f"joint {j + 1} at {math.degrees(obs.q[j]):.2f} deg would enter the "
                 f"{math.degrees(self.margin):g} deg margin of its limit "
-                f"({math.degrees(lim + (self.margin if qdot[j] < 0 else -self.margin)):.1f} deg)",
+                f"({math.degrees(lim + (-self.margin if qdot[j] < 0 else self.margin)):.1f} deg)",
             )
         return qdot
 

@@ -102,6 +102,7 @@ class McapRecorder:
     """
 
     CLOSE_TIMEOUT_S = 60.0
+    SYNC_TIMEOUT_S = 10.0  # a safety_stop waits this long, at most, to be on disk
     MAX_PENDING = 256  # iterations queued at most (memory; a drain costs less per iteration in bulk)
 
     def __init__(
@@ -294,9 +295,29 @@ class McapRecorder:
         op = ("m", T_EVENT, _ns(t), _dumps(clean({"t": t, "kind": kind, "data": data})))
         if kind == "safety_stop":  # the arm was stopped: make the reason durable at once
             self._drain(op, ("f",))
+            if self._proc is not None:
+                self._sync()  # on disk when this returns, as with the inline writer
             self._last_flush = time.monotonic()
         else:
             self._drain(op)  # queued iterations first: the file stays in time order
+
+    def _sync(self) -> None:
+        """Wait until the writer process has written everything sent so far. One that does not
+        answer is killed: the file keeps what it flushed, and close() reports the failure."""
+        proc = self._proc
+        assert proc is not None
+        if self._failed is not None:
+            return
+        try:
+            proc.send(("b", self._rid, [], [], b"", (("s",),)))
+            with proc.lock:
+                err = proc.wait_ack(self._rid, self.SYNC_TIMEOUT_S)
+        except (OSError, EOFError, TimeoutError) as exc:
+            self._fail(f"the log writer process did not write the safety stop ({error_text(exc)})")
+            proc.kill()
+            return
+        if err is not None:
+            self._fail(f"cannot write the log: {err}")
 
     # -- lifetime ---------------------------------------------------------
     def close(self) -> None:

@@ -101,6 +101,9 @@ class _File:
             self.error = self.error or exc
 
 
+_HELD_FIELDS = dict.fromkeys(("sigma", "mode", "lam", "delta_deg", "err_norm", "err_inf", "cond", "rank", "tie_break"))
+
+
 class _LogWriter:
     """The file side of a recording: the MCAP file, its channels, and the one encoding of an
     iteration row into messages. It runs in the loop's process (inline writer) or in the
@@ -184,7 +187,8 @@ class _LogWriter:
             obs = clean(obs)
         self.add(T_OBS, ns, _dumps(obs))
         if out is None:
-            ctrl: dict[str, Any] = {"k": k, "t": t, "law": self.law, "held": True}
+            # Every field the schema documents: the law's, which did not run, listed in unset.
+            ctrl: dict[str, Any] = {"k": k, "t": t, "law": self.law, **_HELD_FIELDS, "held": True}
             cmd = np.zeros_like(a[7])
         else:
             sigma, mode, lam, delta, err_norm, err_inf, cond, rank, tie_break = out
@@ -216,7 +220,8 @@ class _LogWriter:
             self.add(T_IMAGE, *image)
 
     def apply(self, op: tuple[Any, ...]) -> None:
-        """A tail operation of a batch: ("m", topic, ns, payload) | ("f",) flush | ("c",) finish."""
+        """A tail operation of a batch: ("m", topic, ns, payload) | ("f",) flush | ("c",) finish
+        (| ("s",): the writer process answers once the batch is written)."""
         if op[0] == "m":
             self.add(op[1], op[2], op[3])
         elif op[0] == "f":
@@ -407,13 +412,14 @@ def _serve(rx: Any, tx: Any) -> None:
         except EOFError:
             break
         rid = msg[1]
-        closing = False
+        closing = syncing = False
         try:
             if msg[0] == "o":
                 writers[rid] = _LogWriter(Path(msg[2]), msg[3], msg[4])
             else:
                 _, _, heads, sizes, blob, tail = msg
                 closing = any(op[0] == "c" for op in tail)
+                syncing = any(op[0] == "s" for op in tail)  # the sender waits until this is written
                 w = writers.get(rid)
                 if w is not None:
                     finite = _all_finite(sizes, blob)
@@ -438,6 +444,9 @@ def _serve(rx: Any, tx: Any) -> None:
                 tx.send_bytes(pickle.dumps(("a", rid, errors.pop(rid, None))))
             except OSError:
                 pass
+        elif syncing:  # answered like a close, the log stays open
+            with contextlib.suppress(OSError):
+                tx.send_bytes(pickle.dumps(("a", rid, errors.get(rid))))
     for w in writers.values():  # the loop's process is gone: finalize what it sent
         with contextlib.suppress(Exception):
             w.finish()

@@ -1,0 +1,129 @@
+"""The controller's switching (25)-(26) at its boundaries, on both paths (reference and fast).
+
+The roll error delta is made exactly equal to epsilon (or epsilon + hysteresis) by building
+the pose from matrix entries whose atan2 is that value in float64 (checked first).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drivers.viper850 import CHAIN, EMC, Q0
+from spjctl.config import ControllerConfig
+from spjctl.controller import SIGMA_FULL, SIGMA_RFM, Controller, make_gain
+from spjctl.geometry import homogeneous, rot_z
+from spjctl.target import project, square_points
+
+P_O = square_points(0.045)
+CDMO = homogeneous(t=np.array([0.0, 0.0, 1.0]))
+S_STAR, Z_STAR = project(CDMO, P_O)
+EJE = CHAIN.eJe(Q0)
+
+
+def ctrl(fast: bool, **kw: object) -> Controller:
+    return Controller(ControllerConfig(fast_path=fast, **kw), S_STAR, Z_STAR, CDMO, EMC, 6, 5)
+
+
+def at_roll(R2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Features and pose with the target turned by the 2x2 rotation block R2 about the optical axis."""
+    R = np.eye(3)
+    R[:2, :2] = R2
+    cMo = homogeneous(R) @ CDMO
+    s, Z = project(cMo, P_O)
+    return s, Z, cMo
+
+
+def exactly(deg: float, sign: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """A pose whose roll error is exactly sign x radians(deg) (asserted), with its features."""
+    want = sign * math.radians(deg)
+    if deg == 45.0:  # cos = sin exactly: atan2(h, h) is pi/4 = radians(45) in float64
+        h = math.sqrt(0.5)
+        R2 = np.array([[h, sign * h], [-sign * h, h]])
+    else:
+        c, s = math.cos(want), math.sin(want)
+        R2 = np.array([[c, s], [-s, c]])
+    s_, Z, cMo = at_roll(R2)
+    out = ctrl(False, law="esm").reference_step(s_, Z, cMo, EJE)
+    assert out.delta == want, (out.delta, want)  # the precondition: delta is exactly epsilon
+    return s_, Z, cMo, want
+
+
+def rotated(deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    cMo = homogeneous(rot_z(math.radians(deg))) @ CDMO
+    s, Z = project(cMo, P_O)
+    return s, Z, cMo
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["reference", "fast"])
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_first_step_at_exactly_epsilon_is_the_full_law(fast: bool, sign: float) -> None:
+    s, Z, cMo, delta = exactly(45.0, sign)
+    c = ctrl(fast, law="spjasm", epsilon_deg=45.0)
+    assert c.step(s, Z, cMo, EJE).sigma == SIGMA_FULL  # RFM only while |delta| > epsilon
+    above = ctrl(fast, law="spjasm", epsilon_deg=math.degrees(abs(delta)) * (1 - 1e-12))
+    assert above.step(s, Z, cMo, EJE).sigma == SIGMA_RFM
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["reference", "fast"])
+def test_rfm_hands_over_at_exactly_epsilon(fast: bool) -> None:
+    c = ctrl(fast, law="spjasm", epsilon_deg=45.0)
+    assert c.step(*rotated(120.0), EJE).sigma == SIGMA_RFM
+    s, Z, cMo, _ = exactly(45.0)
+    out = c.step(s, Z, cMo, EJE)
+    assert out.sigma == SIGMA_FULL and out.mode == "full"
+    # and the full law's command is ESM's (the same step with law=esm)
+    esm = ctrl(fast, law="esm").step(s, Z, cMo, EJE)
+    np.testing.assert_allclose(out.qdot, esm.qdot, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["reference", "fast"])
+def test_hysteresis_boundary_is_epsilon_plus_hysteresis_exclusive(fast: bool) -> None:
+    # epsilon 45 + hysteresis 5: back to RFM only when |delta| > 50 deg.
+    c = ctrl(fast, law="spjasm", switching="hysteresis", epsilon_deg=45.0, hysteresis_deg=5.0)
+    assert c.epsilon + c.hysteresis == math.radians(50.0)
+    assert c.step(*rotated(30.0), EJE).sigma == SIGMA_FULL
+    s, Z, cMo, _ = exactly(50.0)
+    assert c.step(s, Z, cMo, EJE).sigma == SIGMA_FULL  # exactly at the band's edge: stays
+    assert c.step(*rotated(50.001), EJE).sigma == SIGMA_RFM
+    latched = ctrl(fast, law="spjasm", epsilon_deg=45.0, hysteresis_deg=5.0)
+    latched.step(*rotated(30.0), EJE)
+    assert latched.step(*rotated(170.0), EJE).sigma == SIGMA_FULL  # latched: never back
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["reference", "fast"])
+def test_no_pose_starts_in_rfm_then_keeps_the_mode(fast: bool) -> None:
+    c = ctrl(fast, law="spjasm")
+    s, Z, _ = rotated(120.0)
+    out = c.step(s, Z, None, EJE)
+    assert out.sigma == SIGMA_RFM and math.isnan(out.delta)
+    c.step(*rotated(10.0), EJE)  # a pose again: full law
+    assert c.step(s, Z, None, EJE).sigma == SIGMA_FULL  # no pose: keep what it was
+    c.reset()
+    assert c.step(s, Z, None, EJE).sigma == SIGMA_RFM
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["reference", "fast"])
+def test_non_switching_laws_report_sigma_zero(fast: bool) -> None:
+    for law in ("esm", "mjp", "jpc_current", "jpc_desired", "mesm"):
+        gain = {"kind": "constant", "lam": 0.5}
+        out = ctrl(fast, law=law, gain=gain).step(*rotated(120.0), EJE)
+        assert out.sigma == 0 and out.lam == 0.5, law
+
+
+def test_gain_inputs() -> None:
+    # (24) lambda(x) = (lam0 - lam_inf) exp(-slope0 x / (lam0 - lam_inf)) + lam_inf, with x from:
+    e = np.array([0.1, -0.4])
+    u = np.array([0.2, -0.05])
+
+    def lam(x: float) -> float:
+        return 2.7 * math.exp(-10.0 * x / 2.7) + 0.3
+
+    for which, x in (("feature_error", 0.4), ("joint_command", 0.2), ("visp", 2.0 * 0.2)):
+        g = make_gain(ControllerConfig(gain={"kind": "adaptive", "lam0": 3.0, "lam_inf": 0.3, "slope0": 10.0,
+                                              "input": which}).gain)
+        assert callable(g)
+        assert g(e, u, 2.0) == pytest.approx(lam(x), rel=1e-12), which
+    assert make_gain(ControllerConfig(law="esm", gain={"kind": "constant", "lam": 0.7}).gain) == 0.7

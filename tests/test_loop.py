@@ -1,0 +1,261 @@
+"""The servo loop's named outcomes, each reached and pinned to the check that produced it.
+
+Real PyBullet (viper850-sim); faults are injected by wrapping the real driver's ``read()``
+(a frame the camera lost, a NaN in the features, a negative depth). The sink keeps every
+iteration record and event, so each test sees what the loop decided and sent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+from spjctl.config import load_config
+from spjctl.controller import Controller
+from spjctl.driver import Observation, make_driver
+from spjctl.loop import REASONS, RunResult, run_loop
+from spjctl.sink import IterationRecord
+
+Q0 = [0.0, -math.pi / 2, math.pi, 0.0, math.pi / 2, 0.0]
+
+
+class Recorded:
+    def __init__(self) -> None:
+        self.records: list[IterationRecord] = []
+        self.events: list[tuple[str, dict[str, Any]]] = []
+
+    def iteration(self, rec: IterationRecord) -> None:
+        self.records.append(rec)
+
+    def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
+        self.events.append((kind, data))
+
+    def kinds(self, kind: str) -> list[dict[str, Any]]:
+        return [d for k, d in self.events if k == kind]
+
+    @property
+    def err(self) -> list[float]:
+        return [r.out.err_norm for r in self.records if r.out is not None]
+
+
+class Faulty:
+    """The real driver, with ``fault(k, obs) -> obs`` applied to the k-th reading; counts writes."""
+
+    def __init__(self, inner: Any, fault: Callable[[int, Observation], Observation]) -> None:
+        self._inner, self._fault, self._k = inner, fault, 0
+        self.sent: list[np.ndarray] = []
+        self.stops = 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    def read(self) -> Observation:
+        o = self._fault(self._k, self._inner.read())
+        self._k += 1
+        return o
+
+    def write(self, qdot: np.ndarray) -> None:
+        self.sent.append(np.array(qdot))
+        self._inner.write(qdot)
+
+    def stop(self) -> None:
+        self.stops += 1
+        self._inner.stop()
+
+
+Fault = Callable[[int, Observation], Observation]
+
+
+def run(*sets: str, fault: Fault | None = None) -> tuple[RunResult, Recorded, Faulty]:
+    cfg = load_config(None, list(sets))
+    d = Faulty(make_driver(cfg), fault or (lambda k, o: o))
+    sink = Recorded()
+    try:
+        res = run_loop(cfg, d, sink)  # type: ignore[arg-type]
+    finally:
+        d.close()
+    assert d.stops == 1  # every outcome stops the arm exactly once
+    assert sink.kinds("end")[-1]["reason"] == res.reason
+    assert sink.kinds("safety_stop")[0]["reason"] == res.reason
+    return res, sink, d
+
+
+def test_every_named_outcome_has_a_description() -> None:
+    for name in ("converged", "diverged", "joint_limit", "point_behind_camera", "nan", "budget", "lost_target",
+                 "interrupted", "error", "deadline"):
+        assert REASONS[name]
+
+
+def test_converged_at_the_first_error_below_the_threshold() -> None:
+    res, sink, d = run("scenario.roll_deg=30", "loop.threshold=1e-3")
+    assert res.reason == "converged"
+    err = sink.err
+    assert err[-1] < 1e-3 and all(e >= 1e-3 for e in err[:-1])
+    assert res.detail == f"|e|_2 = {err[-1]:.3g}"
+    assert not sink.records[-1].applied.any()  # the converged step sends nothing
+    assert len(d.sent) == len(sink.records) - 1 == res.metrics.iterations - 1
+
+
+def test_diverged_when_the_error_outgrows_its_initial_value() -> None:
+    # The desired-features Jacobian at 170 deg makes |e| grow from the first step (SPEC section 2).
+    res, sink, d = run("controller.law=jpc_desired", "controller.gain.kind=constant", "controller.gain.lam=0.5",
+                       "scenario.roll_deg=170", "loop.divergence_factor=1.001")
+    assert res.reason == "diverged"
+    err = sink.err
+    assert err[-1] > 1.001 * err[0] and all(e <= 1.001 * err[0] for e in err[:-1])
+    assert res.detail == f"|e|_2 = {err[-1]:.3g} (initial {err[0]:.3g})"
+    assert not sink.records[-1].applied.any()  # the diverging command was not sent
+    assert len(d.sent) == len(sink.records) - 1
+
+
+def test_diverged_needs_the_full_factor() -> None:
+    # The same run with the default factor 10 does not stop for divergence in its first 40 steps.
+    res, sink, _ = run("controller.law=jpc_desired", "controller.gain.kind=constant", "controller.gain.lam=0.5",
+                       "scenario.roll_deg=170", "loop.max_iterations=40")
+    assert res.reason != "diverged"
+    assert max(sink.err) > 1.001 * sink.err[0]
+
+
+def test_joint_limit_from_the_supervisor_moving_towards_the_limit() -> None:
+    # Joint 6 of the simulator stops at 184 deg; starting at 183.35 deg roll-first mode turns it further.
+    res, sink, _d = run("robot.joint_limits=simulator", "robot.q0=[0, -1.5708, 3.1416, 0, 1.5708, 3.2]")
+    assert res.reason == "joint_limit"
+    assert "would enter the 0 deg margin of its limit (184.0 deg)" in res.detail
+    last = sink.records[-1]
+    q_next = last.obs.q[5] + last.out.qdot[5] * 0.04
+    assert q_next > math.radians(184.0) and not last.applied.any()
+    assert all(abs(r.obs.q[5]) <= math.radians(184.0) for r in sink.records)
+
+
+def test_joint_limit_from_the_loop_for_a_joint_already_outside() -> None:
+    # Joint 1 starts at 55 deg, outside the simulator's +-50 deg. Roll-first mode moves only
+    # joint 6, so the supervisor (which refuses motion *towards* a limit) lets the command
+    # through; the loop's own check refuses any next position outside the limits.
+    q0 = [math.radians(55.0), *Q0[1:]]
+    res, sink, d = run("robot.joint_limits=simulator", f"robot.q0={q0}")
+    assert res.reason == "joint_limit"
+    assert res.detail == "joint 1 at 55.0 deg" and "margin" not in res.detail
+    assert len(sink.records) == 1 and sink.records[0].out.sigma == 2 and d.sent == []
+
+
+def test_point_behind_camera_reported_by_the_camera() -> None:
+    # cMo0 = Rz . T(0, 0, -1.5) . T(0, 0, 1): the target starts half a metre behind the camera.
+    res, sink, d = run("scenario.translation=[0, 0, -1.5]")
+    assert res.reason == "point_behind_camera" and res.detail == "at t = 0.00 s"
+    assert len(sink.records) == 1 and sink.records[0].out is None and d.sent == []
+
+
+def test_point_behind_camera_in_a_valid_reading_is_stopped_by_the_supervisor() -> None:
+    def negative_depth(k: int, o: Observation) -> Observation:
+        return dataclasses.replace(o, Z=-o.Z) if k == 4 else o
+
+    res, sink, d = run(fault=negative_depth)
+    assert res.reason == "point_behind_camera" and res.detail.startswith("depth -")
+    assert len(d.sent) == 4 and len(sink.records) == 5 and not sink.records[-1].applied.any()
+
+
+def test_nan_in_the_features() -> None:
+    def nan_s(k: int, o: Observation) -> Observation:
+        if k != 3:
+            return o
+        s = o.s.copy()
+        s[1, 0] = np.nan
+        return dataclasses.replace(o, s=s)
+
+    res, sink, d = run(fault=nan_s)
+    assert (res.reason, res.detail) == ("nan", "non-finite observation")
+    assert len(d.sent) == 3 and sink.records[-1].out is None
+
+
+def test_nan_in_the_command(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = Controller.step
+
+    def step(self: Controller, *a: Any) -> Any:
+        out = real(self, *a)
+        if self.sigma and len(calls) == 2:
+            out.qdot = np.full_like(out.qdot, np.inf)
+        calls.append(1)
+        return out
+
+    calls: list[int] = []
+    monkeypatch.setattr(Controller, "step", step)
+    res, sink, d = run()
+    assert (res.reason, res.detail) == ("nan", "non-finite command")
+    assert len(d.sent) == 2 and not sink.records[-1].applied.any()
+
+
+def test_budget() -> None:
+    res, sink, d = run("loop.max_iterations=7")
+    assert (res.reason, res.detail) == ("budget", "7 iterations")
+    assert len(sink.records) == 7 and len(d.sent) == 7
+
+
+def drop(frames: set[int]) -> Callable[[int, Observation], Observation]:
+    def fault(k: int, o: Observation) -> Observation:
+        return dataclasses.replace(o, valid=False, reason="occluded") if k in frames else o
+
+    return fault
+
+
+def test_lost_frame_count_resets_after_a_good_frame() -> None:
+    # Two separate dropouts of hold_frames (5) frames each: held, then the run goes on and converges.
+    lost = set(range(10, 15)) | set(range(30, 35))
+    res, sink, d = run("camera.hold_frames=5", "scenario.roll_deg=60", "loop.threshold=1e-3", fault=drop(lost))
+    assert res.reason == "converged", res.detail
+    held = [r.k for r in sink.records if r.out is None]
+    assert held == sorted(lost)
+    # a held frame sends a zero command: the arm holds still while the camera recovers
+    zero_sends = [i for i, q in enumerate(d.sent) if not q.any()]
+    assert len(zero_sends) == 10
+
+
+def test_one_dropout_longer_than_hold_frames_is_lost_target() -> None:
+    res, sink, d = run("camera.hold_frames=5", fault=drop(set(range(10, 16))))
+    assert res.reason == "lost_target" and res.detail == "occluded for 6 frames"
+    assert sink.records[-1].k == 15 and len(d.sent) == 10 + 5  # 10 commands, 5 holds, no 6th
+
+
+def test_hold_frames_zero_stops_at_the_first_lost_frame() -> None:
+    res, _sink, d = run("camera.hold_frames=0", fault=drop({3}))
+    assert res.reason == "lost_target" and res.detail == "occluded for 1 frames"
+    assert len(d.sent) == 3
+
+
+def test_an_exception_in_the_driver_is_error_and_propagates() -> None:
+    def boom(k: int, o: Observation) -> Observation:
+        if k == 2:
+            raise RuntimeError("camera cable")
+        return o
+
+    cfg = load_config(None, [])
+    d = Faulty(make_driver(cfg), boom)
+    sink = Recorded()
+    with pytest.raises(RuntimeError, match="camera cable"):
+        run_loop(cfg, d, sink)  # type: ignore[arg-type]
+    d.close()
+    assert d.stops == 1 and len(d.sent) == 2
+    end = sink.kinds("end")[0]
+    assert end["reason"] == "error" and end["detail"] == "RuntimeError: camera cable"
+    assert [k for k, _ in sink.events if k in ("safety_stop", "end")] == ["safety_stop", "end"]
+
+
+def test_mode_switch_events_and_progress_callback() -> None:
+    cfg = load_config(None, ["scenario.roll_deg=90", "loop.threshold=1e-3"])
+    d = make_driver(cfg)
+    sink, seen = Recorded(), []
+    try:
+        res = run_loop(cfg, d, sink, on_iteration=lambda k, e: seen.append((k, e)))
+    finally:
+        d.close()
+    assert res.converged
+    switches = sink.kinds("mode_switch")
+    sig = [r.out.sigma for r in sink.records]
+    k_full = sig.index(1)
+    assert switches == [{"k": 0, "from": 0, "to": 2}, {"k": k_full, "from": 2, "to": 1}]
+    # one callback per command sent, with that step's |e|_2
+    assert seen == [(r.k, r.out.err_norm) for r in sink.records[:-1]]

@@ -1,0 +1,367 @@
+"""The safety supervisor's stop paths, timing and limits, pinned case by case.
+
+A stub arm keeps a time-stamped journal of what reached it (write / stop); the
+watchdog tests run on the real monotonic clock and assert only generous bounds
+(the stop is never *early*; it comes within deadline + poll period + slack), the
+rest run on the simulated clock, where time is exact.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from spjctl.config import ConfigError, load_config
+from spjctl.driver import DriverInfo, Observation
+from spjctl.rate import MonotonicClock, SimClock
+from spjctl.safety import SafetyStop, Supervisor
+
+DT = 0.02  # s: deadline 2 x 20 ms = 40 ms, watchdog poll min(dt / 4, 10 ms) = 5 ms
+SLACK = 0.25  # s: scheduling on a shared 2-core machine; a bound, not a speed claim
+
+
+class Arm:
+    """A stub arm: a journal of (what, monotonic time, value), optional clock and faults."""
+
+    def __init__(self, clock: Any = None, simulated: bool = False, n: int = 3) -> None:
+        self.info = DriverInfo(
+            name="stub",
+            n_joints=n,
+            q_min=np.radians(np.full(n, -90.0)),
+            q_max=np.radians(np.full(n, 90.0)),
+            qdot_max=np.array([1.0, 0.5, 2.0])[:n],
+            eMc=np.eye(4),
+            roll_joint=n - 1,
+            simulated=simulated,
+        )
+        if clock is not None:
+            self.clock = clock
+        self.journal: list[tuple[str, float, Any]] = []
+        self.block_write: threading.Event | None = None  # a write waits for this (or 5 s)
+        self.stop_error: Exception | None = None
+        self.stopped = threading.Event()
+
+    def write(self, qdot: np.ndarray) -> None:
+        self.journal.append(("write", time.monotonic(), np.array(qdot)))
+        if self.block_write is not None:
+            self.block_write.wait(5.0)
+        self.journal.append(("write_done", time.monotonic(), None))
+
+    def stop(self) -> None:
+        self.journal.append(("stop", time.monotonic(), None))
+        self.stopped.set()
+        if self.block_write is not None:
+            self.block_write.set()  # the arm answers the command in flight once it is stopped
+        if self.stop_error is not None:
+            raise self.stop_error
+
+    def calls(self) -> list[str]:
+        return [w for w, _, _ in self.journal if w != "write_done"]
+
+
+class Events:
+    def __init__(self) -> None:
+        self.events: list[tuple[str, dict[str, Any]]] = []
+
+    def iteration(self, rec: Any) -> None:
+        pass
+
+    def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
+        self.events.append((kind, data))
+
+    def one(self, kind: str) -> dict[str, Any]:
+        found = [d for k, d in self.events if k == kind]
+        assert len(found) == 1, self.events
+        return found[0]
+
+
+def obs(q_deg: list[float], Z: float = 1.0) -> Observation:
+    return Observation(0.0, np.radians(q_deg), np.zeros((4, 2)), np.full(4, Z), None)
+
+
+def make(*sets: str, clock: Any = None, simulated: bool = False) -> tuple[Supervisor, Arm, Events]:
+    cfg = load_config(None, [f"loop.dt={DT}", *sets])
+    arm, sink = Arm(clock, simulated), Events()
+    return Supervisor(cfg, arm, sink), arm, sink  # type: ignore[arg-type]
+
+
+# -- the watchdog (real time) --------------------------------------------------------------------
+def test_watchdog_stops_a_stuck_loop_after_the_deadline_and_within_one_poll() -> None:
+    g, arm, sink = make(clock=MonotonicClock())
+    assert g.deadline == pytest.approx(2 * DT)
+    poll = min(DT / 4.0, 0.01)
+    g.send(np.array([0.1, 0.0, 0.0]))  # the arm moves; then the loop is stuck (we wait here)
+    t_sent = arm.journal[-1][1]  # the command took effect when write() returned
+    assert arm.stopped.wait(5.0), "the watchdog never stopped the arm"
+    t_stop = next(t for w, t, _ in arm.journal if w == "stop")
+    waited = t_stop - t_sent
+    assert waited > g.deadline  # never before the deadline
+    assert waited <= g.deadline + poll + SLACK, waited
+    assert arm.calls() == ["write", "stop"]
+    # the loop wakes up: its next command is refused and nothing more is sent
+    with pytest.raises(SafetyStop) as e:
+        g.send(np.array([0.1, 0.0, 0.0]))
+    assert e.value.reason == "deadline" and e.value.detail.startswith("watchdog:")
+    g.stop("deadline", e.value.detail)
+    assert arm.calls() == ["write", "stop"]  # the final stop was not sent twice
+    ss = sink.one("safety_stop")
+    assert ss["stop_sent_by"] == "watchdog" and ss["stop_delivered"] is True and "stops" not in ss
+    assert ss["trigger"]["reason"] == "deadline" and "while the arm moved" in ss["trigger"]["detail"]
+    assert ss["commands_sent"] == 1
+
+
+def test_watchdog_leaves_an_arm_at_rest_alone() -> None:
+    g, arm, sink = make(clock=MonotonicClock())
+    g.send(np.zeros(3))  # a zero command: the arm is not moving, nothing ages
+    time.sleep(4 * g.deadline)
+    assert arm.calls() == ["write"]
+    g.stop("converged", "done")
+    assert arm.calls() == ["write", "stop"]
+    assert sink.one("safety_stop")["stop_sent_by"] == "loop" and "trigger" not in sink.one("safety_stop")
+
+
+def test_command_in_flight_when_the_watchdog_fires_is_followed_by_a_second_stop() -> None:
+    g, arm, sink = make(clock=MonotonicClock())
+    g.send(np.array([0.1, 0.0, 0.0]))
+    arm.block_write = threading.Event()  # the next command hangs on its way to the arm
+    with pytest.raises(SafetyStop) as e:
+        g.send(np.array([0.2, 0.0, 0.0]))
+    assert e.value.reason == "deadline"
+    # write (in flight) -> watchdog Stop -> the write returns -> Stop again; nothing after it
+    assert arm.calls() == ["write", "write", "stop", "stop"]
+    kinds = [w for w, _, _ in arm.journal]
+    assert kinds.index("stop") < kinds.index("write_done", 2)  # the first stop came during the write
+    with pytest.raises(SafetyStop):
+        g.send(np.zeros(3))
+    g.stop("deadline", e.value.detail)
+    assert arm.calls() == ["write", "write", "stop", "stop"]
+    ss = sink.one("safety_stop")
+    assert ss["stops"] == 2 and ss["stop_delivered"] is True
+    assert ss["stop_sent_by"] == "loop (a command was in flight during the watchdog stop)"
+    assert ss["trigger"]["reason"] == "deadline"
+    assert ss["commands_sent"] == 1  # the one in flight is not counted as delivered
+
+
+def test_watchdog_only_in_real_time_and_when_enabled() -> None:
+    g, _, _ = make(clock=SimClock())
+    assert g._watchdog is None  # simulated time cannot stall: the loop's own check suffices
+    g, arm, _ = make("safety.watchdog=false", clock=MonotonicClock())
+    g.send(np.array([0.1, 0.0, 0.0]))
+    time.sleep(4 * g.deadline)
+    assert arm.calls() == ["write"]  # no thread stopped it...
+    with pytest.raises(SafetyStop) as e:  # ...but the loop's own check does, at its next step
+        g.begin(1)
+    assert e.value.reason == "deadline" and "at the start of iteration 1" in e.value.detail
+    g.stop("deadline", "x")
+
+
+def test_a_simulator_run_in_real_time_gets_the_wall_clock() -> None:
+    g, _arm, _ = make("loop.realtime=true", simulated=True)  # the stub has no clock of its own
+    assert isinstance(g.clock, MonotonicClock) and g._watchdog is not None
+    g.begin(0)
+    g.begin(1)
+    t = g.timing()
+    assert t is not None and t.clock == "real" and t.iterations == 2
+    g.stop("budget", "x")
+    g2, _, _ = make(simulated=True)
+    assert g2.clock is None and g2.timing() is None
+
+
+# -- the deadline on a simulated clock (exact) --------------------------------------------------------
+def test_deadline_is_strict_on_the_simulated_clock() -> None:
+    clock = SimClock()
+    g, arm, _ = make(clock=clock)
+    g.send(np.array([0.1, 0.0, 0.0]))
+    clock.sleep(g.deadline)  # exactly the deadline: still allowed
+    g.begin(1)
+    g.send(np.array([0.1, 0.0, 0.0]))  # a fresh command restarts the age
+    clock.sleep(g.deadline)
+    g.begin(2)
+    clock.sleep(1e-6)
+    with pytest.raises(SafetyStop) as e:
+        g.send(np.array([0.1, 0.0, 0.0]))
+    assert e.value.reason == "deadline"
+    assert e.value.detail == (
+        "before sending a command: the arm ran 40.0 ms on one command, deadline 40.0 ms "
+        "(loop.deadline_factor x loop.dt)"
+    )
+    assert len([c for c in arm.calls() if c == "write"]) == 2
+
+
+def test_an_arm_at_rest_has_no_deadline() -> None:
+    clock = SimClock()
+    g, _, _ = make(clock=clock)
+    g.send(np.array([0.1, 0.0, 0.0]))
+    g.send(np.zeros(3))  # stopped by a zero command
+    clock.sleep(100 * g.deadline)
+    g.begin(3)  # no stop
+    g.send(np.array([0.1, 0.0, 0.0]))
+
+
+# -- the end ----------------------------------------------------------------------------------------
+def test_stop_that_fails_is_recorded_as_not_delivered() -> None:
+    g, arm, sink = make()
+    g.send(np.array([0.1, 0.0, 0.0]))
+    arm.stop_error = RuntimeError("socket closed")
+    g.stop("error", "boom")
+    ss = sink.one("safety_stop")
+    assert ss["stop_delivered"] is False and ss["stop_error"] == "RuntimeError: socket closed"
+    assert ss["reason"] == "error" and ss["detail"] == "boom" and ss["dry_run"] is False
+    assert g.stop_sent
+
+
+def test_nothing_is_sent_after_the_stop() -> None:
+    g, arm, sink = make()
+    g.send(np.array([0.1, 0.0, 0.0]))
+    g.stop("converged", "done")
+    with pytest.raises(SafetyStop) as e:
+        g.send(np.zeros(3))
+    assert (e.value.reason, e.value.detail) == ("deadline", "the arm was already stopped")
+    assert arm.calls() == ["write", "stop"]
+    assert [k for k, _ in sink.events] == ["safety_stop"]  # no clock: no timing event
+
+
+def test_timing_event_follows_the_safety_stop_on_a_clocked_arm() -> None:
+    g, _, sink = make(clock=SimClock())
+    g.begin(0)
+    g.begin(1)
+    g.stop("budget", "2 iterations")
+    assert [k for k, _ in sink.events] == ["safety_stop", "timing"]
+    t = sink.one("timing")
+    assert t["clock"] == "simulated" and t["iterations"] == 2 and t["dt"] == DT
+
+
+def test_safety_stop_counts_what_was_sent_and_shaped() -> None:
+    g, _, sink = make("safety.accel_limit=5.0")  # 5 rad/s^2 x 20 ms = 0.1 rad/s per period
+    o = obs([0, 0, 0])
+    g.send(g.limit(np.array([0.05, 0.0, 0.0]), o))  # within both limits
+    g.send(g.limit(np.array([0.3, 0.0, 0.0]), o))  # accel-limited: 0.05 -> 0.15
+    g.send(g.limit(np.array([2.0, 0.0, 0.0]), o))  # speed-limited to 1.0, then accel to 0.25
+    assert g.prev == pytest.approx([0.25, 0.0, 0.0])
+    g.stop("budget", "x")
+    ss = sink.one("safety_stop")
+    assert (ss["commands_sent"], ss["speed_scaled"], ss["accel_scaled"]) == (3, 1, 2)
+
+
+def test_safety_stop_is_str_of_reason_and_detail() -> None:
+    e = SafetyStop("joint_limit", "joint 2 at 44.0 deg")
+    assert str(e) == "joint_limit: joint 2 at 44.0 deg"
+    assert (e.reason, e.detail) == ("joint_limit", "joint 2 at 44.0 deg")
+
+
+# -- limits -----------------------------------------------------------------------------------------------
+def test_speed_limit_boundary_is_round_off_only() -> None:
+    g, _, _ = make()
+    at = np.array([0.5, 0.5 * (1 + 1e-10), 0.0])  # joint 2's limit is 0.5: 1e-10 over is round-off
+    out = g.limit(at, obs([0, 0, 0]))
+    assert out.tobytes() == at.tobytes() and g.scaled_speed == 0
+    over = np.array([0.0, 0.5 * 1.001, 0.0])
+    np.testing.assert_allclose(g.limit(over, obs([0, 0, 0])), [0.0, 0.5, 0.0], rtol=1e-15)
+    assert g.scaled_speed == 1
+
+
+def test_acceleration_limit_boundary_and_direction() -> None:
+    g, _, _ = make("safety.accel_limit=[5.0, 5.0, 5.0]")  # 0.1 rad/s per period
+    exactly = np.array([0.1, -0.1, 0.0])
+    assert g.limit(exactly, obs([0, 0, 0])).tobytes() == exactly.tobytes() and g.scaled_accel == 0
+    g.send(np.array([-0.3, 0.0, 0.0]))  # previous command (sent as is: limit() was not asked)
+    # from -0.3 towards +0.3: the change 0.6 is scaled to 0.1, so -0.2 (not +0.4 or -0.4)
+    np.testing.assert_allclose(g.limit(np.array([0.3, 0.0, 0.0]), obs([0, 0, 0])), [-0.2, 0.0, 0.0])
+    assert g.scaled_accel == 1
+
+
+def test_unsaturated_simulator_is_not_speed_limited_but_a_real_arm_is() -> None:
+    fast = np.array([3.0, 0.0, 0.0])
+    g, _, _ = make("robot.saturate=false", simulated=True)
+    assert g.vmax is None
+    np.testing.assert_array_equal(g.limit(fast, obs([0, 0, 0])), fast)
+    for sets, sim in ((["robot.saturate=false"], False), (["robot.saturate=true"], True), ([], False)):
+        g, _, _ = make(*sets, simulated=sim)
+        np.testing.assert_allclose(g.limit(fast, obs([0, 0, 0])), [1.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_position_margin_on_both_sides(sign: float) -> None:
+    g, _, _ = make()  # a real arm: 5 deg before the +-90 deg limits
+    step = math.radians(1.0) / DT  # one degree per period
+    # from 83.5 deg one degree on: 84.5 < 85, allowed; from 84.5: 85.5 > 85, refused
+    np.testing.assert_array_equal(g.limit(np.array([sign * step, 0, 0]), obs([sign * 83.5, 0, 0])),
+                                  [sign * step, 0, 0])
+    with pytest.raises(SafetyStop) as e:
+        g.limit(np.array([sign * step, 0, 0]), obs([sign * 84.5, 0, 0]))
+    assert e.value.reason == "joint_limit"
+    assert e.value.detail == (
+        f"joint 1 at {sign * 84.5:.2f} deg would enter the 5 deg margin of its limit ({sign * 90.0:.1f} deg)"
+    )
+    # moving away from the limit inside the margin is allowed, on both sides
+    back = np.array([-sign * step, 0, 0])
+    np.testing.assert_array_equal(g.limit(back, obs([sign * 88.0, 0, 0])), back)
+    still = np.zeros(3)  # and so is standing still there
+    np.testing.assert_array_equal(g.limit(still, obs([sign * 88.0, 0, 0])), still)
+
+
+def test_configured_margin_and_simulator_default() -> None:
+    step = math.radians(1.0) / DT
+    gs, _, _ = make(simulated=True)  # no margin: the limit itself
+    gs.limit(np.array([step, 0, 0]), obs([88.9, 0, 0]))
+    with pytest.raises(SafetyStop) as e:
+        gs.limit(np.array([step, 0, 0]), obs([89.1, 0, 0]))
+    assert "0 deg margin of its limit (90.0 deg)" in e.value.detail
+    g10, _, _ = make("safety.position_margin_deg=10", simulated=True)
+    g10.limit(np.array([step, 0, 0]), obs([78.9, 0, 0]))
+    with pytest.raises(SafetyStop) as e:
+        g10.limit(np.array([step, 0, 0]), obs([79.1, 0, 0]))
+    assert "10 deg margin of its limit (90.0 deg)" in e.value.detail
+
+
+def test_non_finite_joint_position_stops() -> None:
+    g, _, _ = make()
+    o = obs([0, 0, 0])
+    o.q[1] = np.nan
+    with pytest.raises(SafetyStop) as e:
+        g.limit(np.zeros(3), o)
+    assert e.value.reason == "nan"
+    o = obs([0, 0, 0], Z=-0.5)
+    with pytest.raises(SafetyStop) as e:
+        g.limit(np.zeros(3), o)
+    assert e.value.reason == "point_behind_camera" and e.value.detail == "depth -0.5 m <= 0"
+
+
+def test_dry_run_shapes_but_sends_nothing_and_the_ramp_goes_on() -> None:
+    g, arm, sink = make("dry_run=true", "safety.accel_limit=5.0")
+    o = obs([0, 0, 0])
+    shaped = []
+    for _ in range(4):
+        q = g.limit(np.array([0.35, 0.0, 0.0]), o)
+        g.send(q)
+        shaped.append(float(q[0]))
+    assert shaped == pytest.approx([0.1, 0.2, 0.3, 0.35])  # the ramp continues from what would have been sent
+    g.stop("budget", "x")
+    assert arm.calls() == ["stop"]  # only the final stop reached the arm
+    ss = sink.one("safety_stop")
+    assert ss["dry_run"] is True and ss["commands_sent"] == 0 and ss["accel_scaled"] == 3
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("[1.0, 2.0]", "safety.accel_limit: needs one positive value or 3 of them (got [1.0, 2.0])"),
+        ("0.0", "safety.accel_limit: needs one positive value or 3 of them (got 0.0)"),
+        ("[1.0, -1.0, 1.0]", "safety.accel_limit: needs one positive value or 3 of them (got [1.0, -1.0, 1.0])"),
+    ],
+)
+def test_accel_limit_must_be_positive_per_joint(value: str, message: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        make(f"safety.accel_limit={value}")
+    assert str(e.value) == message
+
+
+def test_accel_limit_one_value_for_every_joint() -> None:
+    g, _, _ = make("safety.accel_limit=2")
+    assert g.amax is not None and g.amax.dtype == np.float64
+    np.testing.assert_array_equal(g.amax, [2.0, 2.0, 2.0])

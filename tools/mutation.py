@@ -1,0 +1,301 @@
+"""Mutation testing of the parts that stop the arm and keep its log (mutmut, one module at a time).
+
+    .venv/bin/pip install -e ".[mutation]"
+    .venv/bin/python tools/mutation.py safety            # one module: a few minutes
+    .venv/bin/python tools/mutation.py loop controller   # several
+    .venv/bin/python tools/mutation.py --all             # every module below, one after the other
+    .venv/bin/python tools/mutation.py --list            # the modules and the tests that cover them
+
+Each module is mutated in a scratch copy of the work tree (``.mutation/<module>/``, git-ignored;
+the sources are never touched) by mutmut, which runs for each mutant only the tests, of the
+few files mapped to the module below, that executed the mutated function. A mutant is
+*killed* when one of them fails (or hangs: timeout), *survived* otherwise. Survivors that
+are equivalent (no test could tell them apart from the original) are listed with the reason
+in ``tools/mutation_equivalent.toml``; the score is killed / (generated - equivalent).
+``docs/TESTING.md`` has the scores and the survivors.
+
+The operator profile ``bugs`` (default) is mutmut's minus two families that make mostly
+equivalent or crash-only mutants here: dropping a call argument / passing None for it
+(``np.asarray(x, dtype=np.float64)`` -> ``np.asarray(x, dtype=None)`` of a float array) and
+upper/lower-casing string literals. Lines that only build a human-readable message (a string
+literal with spaces, or an f-string, alone on its line) are not mutated. ``--profile full``
+is mutmut's own set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRATCH = ROOT / ".mutation"
+EQUIVALENT = Path(__file__).with_name("mutation_equivalent.toml")
+
+#: module -> (files to mutate (globs; the old and new layout of code being moved), test files).
+#: The tests are the few files that exercise the module; mutmut narrows each mutant to the
+#: tests that executed its function.
+MODULES: dict[str, tuple[list[str], list[str]]] = {
+    "loop": (["spjctl/loop.py"], ["tests/test_loop.py", "tests/test_servo.py", "tests/test_safety.py"]),
+    "safety": (["spjctl/safety.py"], ["tests/test_safety.py", "tests/test_supervisor.py"]),
+    "controller": (["spjctl/controller.py"], ["tests/test_laws.py", "tests/test_controller.py"]),
+    "recording": (
+        ["spjctl/recording.py", "spjctl/record/reader.py", "spjctl/record/recorder.py", "spjctl/record/writer.py"],
+        ["tests/test_recording.py", "tests/test_recording_writer.py", "tests/test_log_complete.py"],
+    ),
+    "replay": (["spjctl/replay.py"], ["tests/test_recording.py", "tests/test_log_complete.py"]),
+    "kortex": (
+        ["drivers/kortex.py", "drivers/kortex/adapter.py", "drivers/kortex/transport.py"],
+        ["tests/test_kortex.py", "tests/test_kortex_fake.py", "tests/test_joint_limits.py"],
+    ),
+}
+
+# Lines that only build a message for people: a string literal with a space in it, or an
+# f-string, alone on its line (continuation lines of a raise/log call).
+MESSAGE_LINES = [r'^\s*f"[^"]*"[\s,)]*$', r'^\s*"[^"]* [^"]*"[\s,)]*$', r"^\s*f'[^']*'[\s,)]*$"]
+
+
+@dataclass
+class Result:
+    module: str
+    status: dict[str, str] = field(default_factory=dict)  # mutant -> killed | survived | timeout | ...
+    diffs: dict[str, tuple[str, str]] = field(default_factory=dict)  # survivor -> (function, + line)
+    equivalent: dict[str, str] = field(default_factory=dict)  # survivor -> reason
+    seconds: float = 0.0
+
+    def count(self, *states: str) -> int:
+        return sum(1 for s in self.status.values() if s in states)
+
+    @property
+    def killed(self) -> int:
+        return self.count("killed", "timeout", "segfault", "suspicious")
+
+    @property
+    def survivors(self) -> list[str]:
+        return [m for m, s in self.status.items() if s in ("survived", "no tests")]
+
+    @property
+    def unexplained(self) -> list[str]:
+        return [m for m in self.survivors if m not in self.equivalent]
+
+    @property
+    def score(self) -> float:
+        n = len(self.status) - len(self.equivalent)
+        return self.killed / n if n else 1.0
+
+
+def _files(module: str, tree: Path) -> tuple[list[str], list[str]]:
+    mutate, tests = MODULES[module]
+    mutate = [g for g in mutate if list(tree.glob(g))]
+    tests = [t for t in tests if (tree / t).exists()]
+    if not mutate:
+        raise SystemExit(f"mutation: {module}: none of {MODULES[module][0]} exists")
+    return mutate, tests
+
+
+def _copy_tree(dst: Path, commit: str | None) -> None:
+    """The work tree as it is (tracked and untracked, not ignored files), or a commit, into ``dst``."""
+    if commit is not None:
+        archive = subprocess.run(["git", "archive", commit], cwd=ROOT, check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(dst)], input=archive, check=True)
+        return
+    names = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=ROOT, check=True, capture_output=True
+    ).stdout.decode().split("\0")
+    for name in names:
+        src = ROOT / name
+        if not name or not src.is_file() or name.startswith((".mutation/", "mutants/")):
+            continue
+        (dst / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dst / name)
+
+
+def _mutmut_config(mutate: list[str], tests: list[str]) -> str:
+    def arr(xs: list[str]) -> str:
+        return "[" + ", ".join(json.dumps(x) for x in xs) + "]"
+
+    return (
+        "\n[tool.mutmut]\n"
+        'source_paths = ["spjctl", "drivers"]\n'
+        f"only_mutate = {arr(mutate)}\n"
+        f"pytest_add_cli_args_test_selection = {arr(tests)}\n"
+        'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]\n'
+        'also_copy = ["configs/", "logs/", "tools/"]\n'
+        f"do_not_mutate_patterns = {arr(MESSAGE_LINES)}\n"
+        "use_git_change_detection = false\n"
+    )
+
+
+def _patch_profile(profile: str) -> None:
+    """Select mutmut's operators (see the module docstring); runs in the mutmut process."""
+    if profile == "full":
+        return
+    import libcst as cst
+    from mutmut.mutation import file_mutation, mutators
+
+    def string_wrap(node: cst.BaseString):  # type: ignore[no-untyped-def]
+        # Only the "XX" + s + "XX" mutant: a changed string, not a changed case.
+        for mutant in mutators.operator_string(node):
+            if "XX" in getattr(mutant, "value", ""):
+                yield mutant
+
+    ops = [
+        (t, string_wrap if f is mutators.operator_string else f)
+        for t, f in mutators.mutation_operators
+        if f is not mutators.operator_arg_removal
+    ]
+    mutators.mutation_operators = ops
+    file_mutation.mutation_operators = ops
+
+
+def _run_mutmut(work: Path, jobs: int, profile: str) -> None:
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONHASHSEED="0")
+    code = (
+        f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import mutation; "
+        f"mutation._patch_profile({profile!r}); from mutmut.__main__ import cli; "
+        f"sys.argv = ['mutmut', 'run', '--max-children', '{jobs}']; cli()"
+    )
+    log = work / "mutmut-run.log"
+    with open(log, "w") as f:
+        p = subprocess.run([sys.executable, "-c", code], cwd=work, env=env, stdout=f, stderr=subprocess.STDOUT)
+    if p.returncode != 0:
+        tail = log.read_text(errors="replace")[-3000:]
+        raise SystemExit(f"mutation: mutmut failed in {work} (exit {p.returncode}); end of {log}:\n{tail}")
+
+
+def _mutmut(work: Path, *args: str) -> str:
+    return subprocess.run(
+        [sys.executable, "-m", "mutmut", *args], cwd=work, check=True, capture_output=True, text=True
+    ).stdout
+
+
+def _function_of(mutant: str) -> str:
+    return re.sub(r"__mutmut_\d+$", "", mutant)
+
+
+def _load_equivalent() -> list[dict[str, str]]:
+    if not EQUIVALENT.exists():
+        return []
+    return tomllib.loads(EQUIVALENT.read_text())["equivalent"]
+
+
+def _norm(line: str) -> str:
+    return re.sub(r"\s+", " ", line.strip().lstrip("+").strip())
+
+
+def collect(module: str, work: Path) -> Result:
+    res = Result(module)
+    for line in _mutmut(work, "results", "--all", "true").splitlines():
+        name, sep, status = line.strip().rpartition(": ")
+        if sep and name:
+            res.status[name] = status
+    known = _load_equivalent()
+    for m in res.survivors:
+        diff = _mutmut(work, "show", m)
+        plus = [ln for ln in diff.splitlines() if ln.startswith("+") and not ln.startswith("+++")]
+        minus = [ln for ln in diff.splitlines() if ln.startswith("-") and not ln.startswith("---")]
+        fn = _function_of(m)
+        res.diffs[m] = (fn, " / ".join(_norm(ln) for ln in minus) + "  ->  " + " / ".join(_norm(ln) for ln in plus))
+        for e in known:
+            if e["function"] == fn and _norm(e["mutant"]) in (_norm(ln) for ln in plus):
+                res.equivalent[m] = e["reason"]
+                break
+    return res
+
+
+def report(res: Result, out: Path) -> None:
+    lines = [
+        f"# mutation: {res.module}",
+        "",
+        f"generated {len(res.status)}, killed {res.killed}, survived {len(res.survivors)} "
+        f"(equivalent {len(res.equivalent)}, unexplained {len(res.unexplained)}); "
+        f"score {100 * res.score:.1f} % of the non-equivalent; {res.seconds:.0f} s",
+        "",
+    ]
+    for title, names in (("unexplained survivors", res.unexplained), ("equivalent", list(res.equivalent))):
+        lines += [f"## {title}", ""]
+        for m in names:
+            change = res.diffs[m][1]
+            why = res.equivalent.get(m)
+            lines.append(f"- `{m}`: `{change}`" + (f" — {why}" if why else ""))
+        lines.append("")
+    out.write_text("\n".join(lines))
+
+
+def run(module: str, jobs: int, profile: str, commit: str | None) -> Result:
+    work = SCRATCH / (module if commit is None else f"{module}@{commit}")
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    _copy_tree(work, commit)
+    mutate, tests = _files(module, work)
+    with open(work / "pyproject.toml", "a") as f:
+        f.write(_mutmut_config(mutate, tests))
+    t0 = time.monotonic()
+    _run_mutmut(work, jobs, profile)
+    res = collect(module, work)
+    res.seconds = time.monotonic() - t0
+    report(res, work / "report.md")
+    (work / "result.json").write_text(
+        json.dumps({"status": res.status, "diffs": res.diffs, "equivalent": res.equivalent, "seconds": res.seconds},
+                   indent=1, ensure_ascii=False)
+    )
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("modules", nargs="*", help=f"any of: {', '.join(MODULES)}")
+    ap.add_argument("--all", action="store_true", help="every module")
+    ap.add_argument("--list", action="store_true", help="print the modules, their files and tests")
+    ap.add_argument("--jobs", type=int, default=1, help="mutants run in parallel (default 1: a shared machine)")
+    ap.add_argument("--profile", choices=["bugs", "full"], default="bugs")
+    ap.add_argument("--at", metavar="COMMIT", help="mutate that commit (its code and tests) instead of the work tree")
+    ap.add_argument("--rescan", action="store_true", help="re-read .mutation/<module>/ (after editing the "
+                    "equivalent list) without running again")
+    a = ap.parse_args(argv)
+    if a.list:
+        for name, (mutate, tests) in MODULES.items():
+            print(f"{name:11s} {' '.join(mutate)}\n{'':11s} tests: {' '.join(tests)}")
+        return 0
+    mods = list(MODULES) if a.all else a.modules
+    bad = [m for m in mods if m not in MODULES]
+    if not mods or bad:
+        ap.error(f"name modules out of {', '.join(MODULES)} (unknown: {', '.join(bad)})" if bad else "no module")
+    total_n = total_k = total_e = 0
+    unexplained = 0
+    for m in mods:
+        if a.rescan:
+            work = SCRATCH / (m if a.at is None else f"{m}@{a.at}")
+            res = collect(m, work)
+            res.seconds = json.loads((work / "result.json").read_text()).get("seconds", 0.0)
+            report(res, work / "report.md")
+        else:
+            res = run(m, a.jobs, a.profile, a.at)
+        total_n += len(res.status)
+        total_k += res.killed
+        total_e += len(res.equivalent)
+        unexplained += len(res.unexplained)
+        print(
+            f"{m:11s} generated {len(res.status):4d}  killed {res.killed:4d}  equivalent {len(res.equivalent):3d}  "
+            f"unexplained survivors {len(res.unexplained):3d}  score {100 * res.score:5.1f} %  ({res.seconds:.0f} s)"
+        )
+        for s in res.unexplained:
+            print(f"    {s}: {res.diffs[s][1]}")
+    if len(mods) > 1:
+        n = total_n - total_e
+        print(f"{'total':11s} generated {total_n:4d}  killed {total_k:4d}  equivalent {total_e:3d}  "
+              f"unexplained survivors {unexplained:3d}  score {100 * total_k / max(n, 1):5.1f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
