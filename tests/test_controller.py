@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from drivers.viper850 import CHAIN, EMC, Q0
+from drivers.models.viper850 import CHAIN, EMC, Q0
 from spjctl.config import ControllerConfig
 from spjctl.controller import SIGMA_FULL, SIGMA_RFM, Controller, make_gain
 from spjctl.geometry import homogeneous, rot_z

@@ -55,9 +55,10 @@ def test_viper850_limits_as_in_visp(tmp_path: Path, which: str) -> None:
 def test_viper850_urdf_carries_the_hardware_limits() -> None:
     import xml.etree.ElementTree as ET
 
-    from drivers import viper850
+    from drivers.models import viper850
+    from drivers.urdf_gen import urdf_text
 
-    root = ET.fromstring(viper850.urdf_text())
+    root = ET.fromstring(urdf_text(viper850.MODEL))
     limits = [j.find("limit") for j in root.iter("joint") if j.get("type") == "revolute"]
     lo, hi = VIPER850_DEG["hardware"]
     assert len(limits) == 6
@@ -65,9 +66,10 @@ def test_viper850_urdf_carries_the_hardware_limits() -> None:
     np.testing.assert_allclose([math.degrees(float(x.get("upper"))) for x in limits], hi, atol=1e-9)
 
 
-@pytest.mark.parametrize("driver", ["jaco2-sim", "kortex-fake"])
-def test_jaco2_limits_as_kinova_gives_them(tmp_path: Path, driver: str) -> None:
-    info = driver_info(tmp_path, f"driver={driver}")
+@pytest.mark.parametrize("sets", [["driver=jaco2-sim"], ["driver=kortex-fake", "robot.model=jaco2"]],
+                         ids=["jaco2-sim", "kortex-fake"])
+def test_jaco2_limits_as_kinova_gives_them(tmp_path: Path, sets: list[str]) -> None:
+    info = driver_info(tmp_path, *sets)
     lo, hi = JACO2_DEG
     # JSON has no infinity: a continuous joint's limit is written as null
     got_lo = [-INF if v is None else v for v in degrees(info["q_min"])]

@@ -133,11 +133,16 @@ def test_joint_limit_from_the_supervisor_moving_towards_the_limit() -> None:
 
 
 def test_joint_limit_from_the_loop_for_a_joint_already_outside() -> None:
-    # Joint 1 starts at 55 deg, outside the simulator's +-50 deg. Roll-first mode moves only
+    # The arm reports joint 1 at 55 deg, outside the simulator's +-50 deg (a start pose outside
+    # the limits is refused at load, so the reading is injected). Roll-first mode moves only
     # joint 6, so the supervisor (which refuses motion *towards* a limit) lets the command
     # through; the loop's own check refuses any next position outside the limits.
-    q0 = [math.radians(55.0), *Q0[1:]]
-    res, sink, d = run("robot.joint_limits=simulator", f"robot.q0={q0}")
+    def outside(k: int, o: Observation) -> Observation:
+        q = o.q.copy()
+        q[0] = math.radians(55.0)
+        return dataclasses.replace(o, q=q)
+
+    res, sink, d = run("robot.joint_limits=simulator", fault=outside)
     assert res.reason == "joint_limit"
     assert res.detail == "joint 1 at 55.0 deg" and "margin" not in res.detail
     assert len(sink.records) == 1 and sink.records[0].out.sigma == 2 and d.sent == []

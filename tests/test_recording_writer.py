@@ -123,10 +123,9 @@ def test_hand_made_records(tmp_path: Path, writer: str) -> None:
     assert o0["cMo"] is None and o0["eJe"] is None and o0["valid"] is False and o0["reason"] == "tag_not_found"
     assert o1["s"] == [0.1, 0.2] and o1["eJe"] == [1.0] * 12
     c0, c1 = data.topic(T_CTRL)
-    # a held step carries every field of the schema, null where the law did not run
+    # a held step accounts for every field of the schema: the law's are in "unset" (None when read)
     law_fields = ("sigma", "mode", "lam", "delta_deg", "err_norm", "err_inf", "cond", "rank", "tie_break")
     assert c0 == {"k": 0, "t": 0.0, "law": cfg.controller.law, **dict.fromkeys(law_fields), "held": True}
-    assert list(c0) == list(c1)  # in the same order as a step that ran
     assert c1["mode"] == "rfm" and c1["delta_deg"] == 90.0 and c1["tie_break"] is True and c1["rank"] == 2
     assert data.topic(T_CMD)[0]["qdot_cmd"] == [0.0, 0.0] and data.topic(T_CMD)[1]["qdot_cmd"] == [0.25, -0.5]
     tf0, tf1 = (m["transforms"] for m in data.topic(T_TF))

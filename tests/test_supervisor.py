@@ -43,6 +43,7 @@ class Arm:
             self.clock = clock
         self.journal: list[tuple[str, float, Any]] = []
         self.block_write: threading.Event | None = None  # a write waits for this (or 5 s)
+        self.write_delay = 0.0  # s: a write that takes this long, then returns
         self.stop_error: Exception | None = None
         self.stopped = threading.Event()
 
@@ -50,6 +51,7 @@ class Arm:
         self.journal.append(("write", time.monotonic(), np.array(qdot)))
         if self.block_write is not None:
             self.block_write.wait(5.0)
+        time.sleep(self.write_delay)
         self.journal.append(("write_done", time.monotonic(), None))
 
     def stop(self) -> None:
@@ -84,8 +86,10 @@ def obs(q_deg: list[float], Z: float = 1.0) -> Observation:
     return Observation(0.0, np.radians(q_deg), np.zeros((4, 2)), np.full(4, Z), None)
 
 
-def make(*sets: str, clock: Any = None, simulated: bool = False) -> tuple[Supervisor, Arm, Events]:
+def make(*sets: str, clock: Any = None, simulated: bool = False, accel: Any = None) -> tuple[Supervisor, Arm, Events]:
     cfg = load_config(None, [f"loop.dt={DT}", *sets])
+    if accel is not None:  # per-joint values for the 3-joint stub (the config is checked against a 6-joint model)
+        cfg.safety.accel_limit = accel
     arm, sink = Arm(clock, simulated), Events()
     return Supervisor(cfg, arm, sink), arm, sink  # type: ignore[arg-type]
 
@@ -125,10 +129,24 @@ def test_watchdog_leaves_an_arm_at_rest_alone() -> None:
     assert sink.one("safety_stop")["stop_sent_by"] == "loop" and "trigger" not in sink.one("safety_stop")
 
 
-def test_command_in_flight_when_the_watchdog_fires_is_followed_by_a_second_stop() -> None:
+def test_command_in_flight_when_the_watchdog_fires_is_stopped_after_it_returns() -> None:
     g, arm, sink = make(clock=MonotonicClock())
     g.send(np.array([0.1, 0.0, 0.0]))
-    arm.block_write = threading.Event()  # the next command hangs on its way to the arm
+    arm.write_delay = g.deadline + 0.1  # the next command takes longer than the deadline, then lands
+    with pytest.raises(SafetyStop) as e:
+        g.send(np.array([0.2, 0.0, 0.0]))
+    assert e.value.reason == "deadline" and e.value.detail.startswith("watchdog:")
+    g.stop("deadline", e.value.detail)  # joins the watchdog
+    # the watchdog fired during the write, waited for it, then stopped the arm: once, after it
+    assert [w for w, _, _ in arm.journal] == ["write", "write_done", "write", "write_done", "stop"]
+    ss = sink.one("safety_stop")
+    assert ss["stop_sent_by"] == "watchdog" and "stops" not in ss and ss["stop_attempts"] == 1
+
+
+def test_command_hung_when_the_watchdog_fires_is_followed_by_a_second_stop() -> None:
+    g, arm, sink = make(clock=MonotonicClock())
+    g.send(np.array([0.1, 0.0, 0.0]))
+    arm.block_write = threading.Event()  # the next command hangs (until the arm is stopped)
     with pytest.raises(SafetyStop) as e:
         g.send(np.array([0.2, 0.0, 0.0]))
     assert e.value.reason == "deadline"
@@ -211,6 +229,7 @@ def test_stop_that_fails_is_recorded_as_not_delivered() -> None:
     g.stop("error", "boom")
     ss = sink.one("safety_stop")
     assert ss["stop_delivered"] is False and ss["stop_error"] == "RuntimeError: socket closed"
+    assert ss["stop_attempts"] == 3 and arm.calls() == ["write", "stop", "stop", "stop"]  # retried
     assert ss["reason"] == "error" and ss["detail"] == "boom" and ss["dry_run"] is False
     assert g.stop_sent
 
@@ -266,7 +285,7 @@ def test_speed_limit_boundary_is_round_off_only() -> None:
 
 
 def test_acceleration_limit_boundary_and_direction() -> None:
-    g, _, _ = make("safety.accel_limit=[5.0, 5.0, 5.0]")  # 0.1 rad/s per period
+    g, _, _ = make(accel=[5.0, 5.0, 5.0])  # 0.1 rad/s per period
     exactly = np.array([0.1, -0.1, 0.0])
     assert g.limit(exactly, obs([0, 0, 0])).tobytes() == exactly.tobytes() and g.scaled_accel == 0
     g.send(np.array([-0.3, 0.0, 0.0]))  # previous command (sent as is: limit() was not asked)
@@ -347,18 +366,14 @@ def test_dry_run_shapes_but_sends_nothing_and_the_ramp_goes_on() -> None:
     assert ss["dry_run"] is True and ss["commands_sent"] == 0 and ss["accel_scaled"] == 3
 
 
-@pytest.mark.parametrize(
-    ("value", "message"),
-    [
-        ("[1.0, 2.0]", "safety.accel_limit: needs one positive value or 3 of them (got [1.0, 2.0])"),
-        ("0.0", "safety.accel_limit: needs one positive value or 3 of them (got 0.0)"),
-        ("[1.0, -1.0, 1.0]", "safety.accel_limit: needs one positive value or 3 of them (got [1.0, -1.0, 1.0])"),
-    ],
-)
-def test_accel_limit_must_be_positive_per_joint(value: str, message: str) -> None:
+def test_accel_limit_of_another_joint_count_is_refused() -> None:
+    # The config is checked against the driver's model at load; a driver whose arm has another
+    # joint count (here the 3-joint stub) is caught by the supervisor itself.
     with pytest.raises(ConfigError) as e:
-        make(f"safety.accel_limit={value}")
-    assert str(e.value) == message
+        make(accel=[1.0, 2.0])
+    assert str(e.value) == "safety.accel_limit: needs one positive value or 3 of them (got [1.0, 2.0])"
+    g, _, _ = make(accel=[1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(g.amax, [1.0, 2.0, 3.0])
 
 
 def test_accel_limit_one_value_for_every_joint() -> None:
