@@ -172,7 +172,9 @@ def test_recovered_log_keeps_metadata_and_replays(tmp_path: Path) -> None:
         meta_after = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
     assert meta_after == meta_before and {"spjctl", "driver_info"} <= set(meta_after)
     assert log_helpers.messages(fixed, "/spjctl/observation") == kept
-    r = spjctl("replay", str(fixed))
+    r = spjctl("replay", str(fixed))  # the run's end is not in it: replay says so...
+    assert r.returncode != 0 and "partial log" in r.stderr and "no end event" in r.stderr
+    r = spjctl("replay", "--allow-partial", str(fixed))  # ...and replays what it holds when asked
     assert r.returncode == 0, r.stderr
     # every kept step whose command made it too was recomputed, exactly
     cmds = {c["k"] for c in log_helpers.messages(fixed, "/spjctl/command")}
