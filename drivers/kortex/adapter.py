@@ -53,8 +53,14 @@ runs the same on both.
   move.
 * Camera: ``kortex`` uses the OpenCV camera (:mod:`drivers.opencv_camera`)
   unless ``camera.kind`` is set explicitly (``analytic`` then servos on a
-  virtual target: a bring-up mode); ``kortex-fake`` uses the analytic camera
-  on a virtual target placed at fMo = fMc(q0) . cMo0.
+  virtual target: a bring-up mode): by default the Gen3 vision module's colour
+  stream ``rtsp://<robot.ip>/color``, intrinsics from ``camera.calibration``
+  (:mod:`drivers.calibration`), else ``camera.px/py/u0/v0``, else the arm's
+  VisionConfig service; eMc from the model. ``kortex-fake`` uses the analytic
+  camera on a virtual target placed at fMo = fMc(q0) . cMo0 (its OpenCV camera
+  needs ``camera.device``).
+* Start: the arm's ``ArmState`` must be IDLE or SERVOING_READY; in fault,
+  maintenance, a sequence or under a joystick it is refused in one line.
 
 Both drivers report ``simulated=False``: the fake stands in for the real arm,
 and the safety supervisor must treat both alike (speed limits always
