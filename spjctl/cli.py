@@ -6,17 +6,21 @@ replay mismatch), 2 bad input (config, file, driver), 130 interrupted.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
+import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
+import click
 import typer
 import yaml
 from rich.console import Console
 from rich.table import Table
 
-from spjctl.config import ConfigError, RunConfig, config_to_dict, load_config
+from spjctl.config import ConfigError, RunConfig, clip, config_to_dict, load_config
 
 app = typer.Typer(
     help="Switched Part Jacobian adaptive visual servoing (SPJASM): run, record, replay.",
@@ -176,20 +180,24 @@ def info(log: LogArg) -> None:
                   f"seed: {meta.get('seed', '?')}")
     if "versions" in meta:
         console.print(f"versions: {meta['versions']}")
-    end = data.end_event()
-    if end:
-        d = end["data"]
-        cfg_dt = 0.04
-        try:
-            cfg_dt = float(data.config["loop"]["dt"])
-        except Exception:
-            pass
-        console.print(metrics_table("recorded outcome", d["reason"], d["detail"], d["metrics"], cfg_dt))
+    problems = list(data.problems)
+    try:
+        end = data.end_event()
+        if end:
+            d = end["data"]
+            cfg_dt = 0.04
+            try:
+                cfg_dt = float(data.config["loop"]["dt"])
+            except Exception:
+                pass
+            console.print(metrics_table("recorded outcome", d["reason"], d["detail"], d["metrics"], cfg_dt))
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a damaged or hand-edited end event
+        what = f"missing field {exc}" if isinstance(exc, KeyError) else f"{type(exc).__name__}: {clip(exc)}"
+        problems.append(f"{log}: the end event (/spjctl/events): malformed ({what})")
     try:
         console.print(yaml.safe_dump(data.config, sort_keys=False))
     except Exception:
         pass
-    problems = list(data.problems)
     v = data.check_version()
     if v:
         problems.append(v)
@@ -400,6 +408,59 @@ def sweep(
 
     sweep_command(spec, x, y, laws, config, set_ or [], out, workers, scheduler, record, dry_run, replot_, plots,
                   executor, resume, chunk)
+
+
+# -- the edge: no traceback for any input ------------------------------------------------------
+#: Exceptions that mean "bad input" wherever they are raised (matched by class name along the
+#: MRO so the CLI need not import every module that defines one).
+INPUT_ERRORS = {"ConfigError", "LogError", "SweepError", "ExperimentError", "UnknownDriverError", "BatchError"}
+
+
+def _is_input_error(exc: BaseException) -> bool:
+    return any(c.__name__ in INPUT_ERRORS for c in type(exc).__mro__)
+
+
+def _edge(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Wrap a command: bad input -> one line, exit 2; anything else -> one line, exit 1."""
+
+    @functools.wraps(fn)
+    def command(*args: Any, **kwargs: Any) -> Any:
+        try:
+            with warnings.catch_warnings():
+                # NumPy's "invalid value" warnings are noise here: the loop checks every value
+                # and names the stop; they would only make the one-line error several lines.
+                warnings.simplefilter("ignore", RuntimeWarning)
+                return fn(*args, **kwargs)
+        except (typer.Exit, typer.Abort, click.exceptions.ClickException, KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as exc:
+            if _is_input_error(exc):
+                raise fail_input(clip(exc, 500)) from None
+            if isinstance(exc, OSError):  # a path the user gave: missing, a directory, read-only, full
+                where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+                raise fail_input(f"{where}{exc.strerror or clip(exc)}") from None
+            if isinstance(exc, RecursionError | MemoryError | OverflowError):
+                raise fail_input(f"{name}: input too large or too deep ({type(exc).__name__})") from None
+            err_console.print(
+                f"[red]{name} failed: error[/] ({type(exc).__name__}: {clip(exc, 300)})", highlight=False,
+                soft_wrap=True,
+            )
+            raise typer.Exit(EXIT_FAIL) from None
+
+    return command
+
+
+def _guard_commands(t: typer.Typer, prefix: str = "") -> None:
+    for info in t.registered_commands:
+        if info.callback is not None and not getattr(info.callback, "__wrapped__", None):
+            name = info.name or info.callback.__name__.rstrip("_").replace("_", " ")
+            info.callback = _edge(f"{prefix}{name}", info.callback)
+    for group in t.registered_groups:
+        if group.typer_instance is not None:
+            _guard_commands(group.typer_instance, f"{prefix}{group.name} ")
+
+
+_guard_commands(app)
 
 
 def main() -> None:  # pragma: no cover

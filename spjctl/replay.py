@@ -9,14 +9,16 @@ whole episode from the recorded config and seed and compares trajectories.
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import orjson
 
-from spjctl.config import RunConfig, validate
+from spjctl.config import ConfigError, RunConfig, clip, validate
 from spjctl.controller import Controller
 from spjctl.record import T_CMD, T_EVENT, T_OBS, LogData, LogError, PartialLogError, read_log
 from spjctl.target import Target
@@ -38,11 +40,31 @@ def _mat(v: list[float] | None, shape: tuple[int, ...]) -> np.ndarray | None:
     return None if v is None else np.asarray(v, dtype=np.float64).reshape(shape)
 
 
-def log_config(data: LogData) -> RunConfig:
-    return validate(data.config, f"{data.path} (recorded config)")
+@contextlib.contextmanager
+def malformed(where: Callable[[], str]) -> Iterator[None]:
+    """A field of the wrong type, shape or absent becomes one LogError naming the record."""
+    try:
+        yield
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        what = f"missing field {exc}" if isinstance(exc, KeyError) else f"{type(exc).__name__}: {clip(exc)}"
+        raise LogError(f"{where()}: malformed ({what})") from None
+
+
+def log_config(data: LogData, check_driver: bool = False) -> RunConfig:
+    """The recorded config (open-loop replay needs no driver: its model is not checked)."""
+    with malformed(lambda: f"{data.path}: metadata spjctl.config"):
+        raw = data.config
+    return validate(raw, f"{data.path} (recorded config)", check_driver)
 
 
 def controller_from_log(data: LogData, cfg: RunConfig) -> Controller:
+    with malformed(lambda: f"{data.path}: metadata driver_info"):
+        return _controller_from_log(data, cfg)
+
+
+def _controller_from_log(data: LogData, cfg: RunConfig) -> Controller:
     di = data.metadata.get("driver_info")
     if di is None:
         raise LogError(f"{data.path}: no driver_info metadata in this log")
@@ -66,7 +88,7 @@ def resim_config(data: LogData) -> RunConfig:
     """
     from spjctl.driver import describe_driver
 
-    cfg = log_config(data)
+    cfg = log_config(data, check_driver=True)
     model = describe_driver(cfg)
     if model is None or not model.simulated:
         raise LogError(
@@ -109,9 +131,19 @@ def replay(path: str | Path, tolerance: float = 0.0, allow_partial: bool = False
     cfg = log_config(data)
     ctrl = controller_from_log(data, cfg)
     obs_msgs, cmd_msgs = data.topic(T_OBS), data.topic(T_CMD)
-    cmds = {c["k"]: c for c in cmd_msgs}
+    with malformed(lambda: f"{data.path}: {T_CMD} messages"):
+        cmds = {c["k"]: c for c in cmd_msgs}
+    at: dict[str, object] = {"i": None, "k": None}  # the record being replayed, for the error
+    with malformed(lambda: f"{data.path}: {T_OBS} message {at['i']} (k = {clip(at['k'], 30)}) or its {T_CMD}"):
+        return _replay_steps(obs_msgs, cmds, ctrl, tolerance, at)
+
+
+def _replay_steps(
+    obs_msgs: list[dict], cmds: dict, ctrl: Controller, tolerance: float, at: dict[str, object]
+) -> ReplayReport:
     max_diff, first, steps = 0.0, None, 0
-    for o in obs_msgs:
+    for i, o in enumerate(obs_msgs):
+        at["i"], at["k"] = i, o.get("k") if isinstance(o, dict) else None
         if o.get("eJe") is None or not o.get("valid", False):
             continue  # a held step: the controller did not run
         c = cmds.get(o["k"])

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 import pytest
 from hostile_cases import CONFIG_FILES, CONFIG_VALUES
 from kortex_helpers import assert_stopped_once, fake_cfg, run_fake, wire_deg
@@ -326,3 +327,238 @@ def test_no_command_after_a_safety_stop_in_the_limits(tmp_path: Path) -> None:
     assert run.result is not None and run.result.reason == "joint_limit" and "joint 2" in run.result.detail
     assert_stopped_once(run, "joint_limit")
     assert _after_stop(run.fake) == []
+
+
+# == 3. the CLI edge: logs that lie, paths that are wrong, drivers that refuse =====================
+def _rewrite(src: Path, dst: Path, msg: Callable[[str, dict], Any] | None = None,
+             meta: Callable[[str, dict], dict | None] | None = None) -> Path:
+    """Copy an MCAP log with the official ``mcap`` library, editing JSON messages or metadata."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        rd = make_reader(f)
+        w = Writer(g)
+        w.start()
+        schemas: dict[int, int] = {}
+        chans: dict[int, int] = {}
+        for m in rd.iter_metadata():
+            data = dict(m.metadata) if meta is None else meta(m.name, dict(m.metadata))
+            if data is not None:
+                w.add_metadata(m.name, data)
+        for schema, channel, message in rd.iter_messages():
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in chans:
+                chans[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding, schemas.get(channel.schema_id, 0)
+                )
+            payload = message.data
+            if msg is not None:
+                new = msg(channel.topic, orjson.loads(payload))
+                if new is _DROP:
+                    continue
+                payload = orjson.dumps(new, option=orjson.OPT_SERIALIZE_NUMPY) if not isinstance(new, bytes) else new
+            w.add_message(chans[channel.id], message.log_time, payload, message.publish_time, message.sequence)
+        w.finish()
+    return dst
+
+
+_DROP = object()
+
+
+@pytest.fixture(scope="module")
+def good_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    p = tmp_path_factory.mktemp("logs") / "good.mcap"
+    rc, _, err = invoke("run", "--set", "loop.max_iterations=30", "--log", str(p), "-q")
+    assert rc == 1 and "run failed: budget" in err  # 30 iterations: not converged, a complete log
+    return p
+
+
+def _end(edit: Callable[[dict], Any]) -> Callable[[str, dict], Any]:
+    def f(topic: str, m: dict) -> Any:
+        if topic == "/spjctl/events" and m.get("kind") == "end":
+            return edit(m)
+        return m
+    return f
+
+
+def _obs(edit: Callable[[dict], Any], k: int = 3) -> Callable[[str, dict], Any]:
+    def f(topic: str, m: dict) -> Any:
+        if topic == "/spjctl/observation" and m.get("k") == k:
+            return edit(m)
+        return m
+    return f
+
+
+def _cmd(edit: Callable[[dict], Any], k: int = 3) -> Callable[[str, dict], Any]:
+    def f(topic: str, m: dict) -> Any:
+        if topic == "/spjctl/command" and m.get("k") == k:
+            return edit(m)
+        return m
+    return f
+
+
+def _set(d: dict, path: str, value: Any) -> dict:
+    node = d
+    keys = path.split(".")
+    for key in keys[:-1]:
+        node = node[key]
+    if value is _DROP:
+        node.pop(keys[-1], None)
+    else:
+        node[keys[-1]] = value
+    return d
+
+
+def _meta(name: str, key: str, value: Any) -> Callable[[str, dict], dict | None]:
+    def f(n: str, m: dict) -> dict | None:
+        if n != name:
+            return m
+        if value is _DROP:
+            m.pop(key, None)
+        else:
+            m[key] = value
+        return m
+    return f
+
+
+def _config(edit: Callable[[dict], Any]) -> Callable[[str, dict], dict | None]:
+    def f(n: str, m: dict) -> dict | None:
+        if n == "spjctl":
+            m["config"] = orjson.dumps(edit(orjson.loads(m["config"]))).decode()
+        return m
+    return f
+
+
+# (id, message edit, metadata edit, command, expected exit code, fragment of the one line)
+MALFORMED_LOGS: list[tuple[str, Any, Any, str, int, str]] = [
+    ("end_metrics_missing", _end(lambda m: _set(m, "data.metrics", _DROP)), None, "info", 2, "end event"),
+    ("end_metrics_string", _end(lambda m: _set(m, "data.metrics", "lots")), None, "info", 2, "end event"),
+    ("end_iterations_string", _end(lambda m: _set(m, "data.metrics.max_qdot_cmd", "fast")), None, "info", 2,
+     "end event"),
+    ("end_data_list", _end(lambda m: _set(m, "data", [1, 2])), None, "info", 2, "end event"),
+    ("end_reason_missing", _end(lambda m: _set(m, "data.reason", _DROP)), None, "info", 2, "end event"),
+    ("obs_q_string", _obs(lambda m: _set(m, "q", "not joints")), None, "replay", 2, "/spjctl/observation message"),
+    ("obs_q_short", _obs(lambda m: _set(m, "q", [0.0, 1.0])), None, "replay", 2, "/spjctl/observation message"),
+    ("obs_s_three_points", _obs(lambda m: _set(m, "s", m["s"][:6])), None, "replay", 2,
+     "/spjctl/observation message"),
+    ("obs_eJe_wrong_size", _obs(lambda m: _set(m, "eJe", [1.0, 2.0, 3.0])), None, "replay", 2,
+     "/spjctl/observation message"),
+    ("obs_k_list", _obs(lambda m: _set(m, "k", [3])), None, "replay", 2, "/spjctl/observation message"),
+    ("obs_Z_missing", _obs(lambda m: _set(m, "Z", _DROP)), None, "replay", 2, "/spjctl/observation message"),
+    ("cmd_k_missing", _cmd(lambda m: _set(m, "k", _DROP)), None, "replay", 2, "/spjctl/command"),
+    ("cmd_qdot_string", _cmd(lambda m: _set(m, "qdot_cmd", "x")), None, "replay", 2, "/spjctl/observation message"),
+    ("meta_eMc_short", None, _meta("driver_info", "eMc", "[1, 2, 3]"), "replay", 2, "metadata driver_info"),
+    ("meta_eMc_not_json", None, _meta("driver_info", "eMc", "{{{"), "replay", 2, "metadata driver_info"),
+    ("meta_n_joints_word", None, _meta("driver_info", "n_joints", "six"), "replay", 2, "metadata driver_info"),
+    ("meta_roll_joint_missing", None, _meta("driver_info", "roll_joint", _DROP), "replay", 2,
+     "metadata driver_info"),
+    ("meta_config_not_json", None, _meta("spjctl", "config", "{not json"), "replay", 2, "spjctl.config"),
+    ("meta_config_list", None, _meta("spjctl", "config", "[1, 2]"), "replay", 2, "(root)"),
+    ("meta_config_bad_value", None, _config(lambda c: _set(c, "loop.dt", -1)), "replay", 2, "loop.dt"),
+    ("meta_config_unknown_field", None, _config(lambda c: _set(c, "loop.dtt", 1)), "replay", 2, "loop.dtt"),
+]
+
+
+@pytest.mark.parametrize(("case", "msg", "meta", "command", "code", "fragment"), MALFORMED_LOGS,
+                         ids=[c[0] for c in MALFORMED_LOGS])
+def test_malformed_log_field_is_named(
+    good_log: Path, tmp_path: Path, case: str, msg: Any, meta: Any, command: str, code: int, fragment: str
+) -> None:
+    bad = _rewrite(good_log, tmp_path / f"{case}.mcap", msg, meta)
+    rc, _, err = invoke(command, str(bad))
+    line = one_line(err)
+    assert rc == code, line
+    assert str(bad) in line and fragment in line, line
+
+
+def test_the_rewriter_itself_keeps_a_log_intact(good_log: Path, tmp_path: Path) -> None:
+    """The copy without edits replays exactly: the failures above are the edits' doing."""
+    rc, out, err = invoke("replay", str(_rewrite(good_log, tmp_path / "copy.mcap")))
+    assert rc == 0 and "max |Δq̇| = 0" in out, err
+
+
+def test_info_on_a_log_whose_run_ended_in_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The controller raises mid-run: `run` says `run failed: error (...)` (exit 1), the log is
+    finalized, and `info` on it reads the recorded outcome."""
+    from spjctl import controller
+
+    real = controller.Controller.step
+    calls = {"n": 0}
+
+    def step(self: Any, *a: Any, **kw: Any) -> Any:
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise ZeroDivisionError("a bug in the step")
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(controller.Controller, "step", step)
+    log = tmp_path / "err.mcap"
+    rc, _, err = invoke("run", "--log", str(log), "-q", "--set", "controller.fast_path=false")
+    assert rc == 1 and one_line(err) == "run failed: error (ZeroDivisionError: a bug in the step)"
+    rc, out, err = invoke("info", str(log))
+    assert rc == 0, err
+    assert "error" in out and "ZeroDivisionError" in out
+
+
+@pytest.mark.parametrize("where", ["file_as_dir", "dir", "dev_null_dir"])
+def test_log_path_that_cannot_be_written(tmp_path: Path, where: str) -> None:
+    (tmp_path / "afile").write_text("x")
+    target = {"file_as_dir": tmp_path / "afile" / "x.mcap", "dir": tmp_path,
+              "dev_null_dir": Path("/dev/null/x.mcap")}[where]
+    rc, _, err = invoke("run", "--set", "loop.max_iterations=3", "--log", str(target), "-q")
+    assert rc == 2, err
+    one_line(err)
+
+
+def test_plot_out_that_is_a_file_path(good_log: Path, tmp_path: Path) -> None:
+    (tmp_path / "afile").write_text("x")
+    rc, _, err = invoke("plot", str(good_log), "--out", str(tmp_path / "afile" / "p.png"))
+    assert rc == 2 and "afile" in one_line(err)
+
+
+@pytest.mark.parametrize(("sets", "fragment"), [
+    (["camera.kind=opencv"], "not available in simulation"),
+    (["driver=kortex-fake", "camera.kind=rendered"], "camera.kind"),
+    (["driver=kortex-fake", "robot.ip=10.0.0.9", "robot.connection_timeout_ms=10"], "robot.ip"),
+    (["driver=kortex-fake", "robot.password=wrong"], "robot.password"),
+    (["driver=kortex-fake", "robot.fake.actuators=6"], "actuators"),
+    (["driver=kortex"], "kortex_api"),
+])
+def test_values_a_driver_rejects(sets: list[str], fragment: str) -> None:
+    rc, _, err = invoke("run", "--no-record", *set_args(sets))
+    line = one_line(err)
+    assert rc == 2 and fragment in line, line
+
+
+# -- replay --resim: only simulators, no path from the log -------------------------------------------
+@pytest.mark.parametrize(("case", "edit", "fragment"), [
+    ("kortex", lambda c: _set(c, "driver", "kortex"), "simulator drivers only"),
+    ("kortex_fake", lambda c: _set(c, "driver", "kortex-fake"), "simulator drivers only"),
+    ("unknown_driver", lambda c: _set(c, "driver", "evil"), "unknown driver"),
+    ("opencv_camera", lambda c: _set(_set(c, "camera.kind", "opencv"), "camera.depth", "estimated"), "camera.kind"),
+])
+def test_resim_refuses_what_is_not_a_simulator(good_log: Path, tmp_path: Path, case: str, edit: Any,
+                                               fragment: str) -> None:
+    bad = _rewrite(good_log, tmp_path / "x.mcap", meta=_config(edit))
+    rc, _, err = invoke("replay", "--resim", str(bad))
+    line = one_line(err)
+    assert rc == 2 and fragment in line, line
+
+
+def test_resim_takes_no_path_from_the_log(good_log: Path, tmp_path: Path) -> None:
+    """A log naming a journal, a record path and a calibration file: resim writes none of them."""
+    victim = tmp_path / "precious.txt"
+    victim.write_text("keep me")
+
+    def edit(c: dict) -> dict:
+        _set(c, "robot.fake.journal", str(victim))
+        _set(c, "record.path", str(victim))
+        _set(c, "record.dir", str(tmp_path / "elsewhere"))
+        return c
+
+    bad = _rewrite(good_log, tmp_path / "x.mcap", meta=_config(edit))
+    rc, _, err = invoke("replay", "--resim", str(bad))
+    assert rc == 0, err
+    assert victim.read_text() == "keep me" and not (tmp_path / "elsewhere").exists()
