@@ -455,7 +455,7 @@ MALFORMED_LOGS: list[tuple[str, Any, Any, str, int, str]] = [
     ("meta_roll_joint_missing", None, _meta("driver_info", "roll_joint", _DROP), "replay", 2,
      "metadata driver_info"),
     ("meta_config_not_json", None, _meta("spjctl", "config", "{not json"), "replay", 2, "spjctl.config"),
-    ("meta_config_list", None, _meta("spjctl", "config", "[1, 2]"), "replay", 2, "(root)"),
+    ("meta_config_list", None, _meta("spjctl", "config", "[1, 2]"), "replay", 2, "spjctl.config"),
     ("meta_config_bad_value", None, _config(lambda c: _set(c, "loop.dt", -1)), "replay", 2, "loop.dt"),
     ("meta_config_unknown_field", None, _config(lambda c: _set(c, "loop.dtt", 1)), "replay", 2, "loop.dtt"),
 ]
