@@ -297,3 +297,17 @@ def test_fast_path_runs_the_reference_for_classic_laws(name: str) -> None:
         ctrl = Controller(cfg, S_STAR, Z_STAR, CDMO, VIPER_EMC, 6, 5)
         outs.append(ctrl.step(s, Z, cMo, eJe))
     assert np.array_equal(outs[0].qdot, outs[1].qdot) and outs[0].sigma == outs[1].sigma
+
+
+def test_hybrid_start_mode_is_configurable_and_reset() -> None:
+    cMo = random_poses(1, seed=13)[0]
+    s, Z = project(cMo, P_O)
+    eJe = VIPER_CHAIN.eJe(VIPER_Q0)
+    for start, sigma in (("pbvs", 3), ("ibvs", 4)):
+        cfg = ControllerConfig.model_validate({**ALL_LAWS["hybrid_switched"], "classic": {"hybrid_start": start}})
+        ctrl = Controller(cfg, S_STAR, Z_STAR, CDMO, VIPER_EMC, 6, 5)
+        first = ctrl.step(s, Z, cMo, eJe)
+        assert first.sigma == sigma and first.mode == start
+        ctrl.reset()
+        again = ctrl.step(s, Z, cMo, eJe)
+        assert np.array_equal(again.qdot, first.qdot)

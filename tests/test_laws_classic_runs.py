@@ -58,3 +58,15 @@ def test_hybrid_switch_is_logged_and_replayed(tmp_path) -> None:
     assert set(modes[:k_switch]) == {"pbvs"} and set(modes[k_switch:]) == {"ibvs"}
     rep = replay(path)
     assert rep.ok and rep.max_diff == 0.0
+
+
+def test_table10_sweep_file_builds_every_law() -> None:
+    """docs/sweeps/table10.yaml (the basin maps of docs/RESULTS.md) is a valid sweep over all 11 schemes."""
+    from cli_helpers import spjctl
+
+    r = spjctl("sweep", "docs/sweeps/table10.yaml", "--dry-run")
+    assert r.returncode == 0, r.stderr
+    out = " ".join(r.stdout.split())
+    assert "990 episodes: 11 laws" in out
+    for name in ("jpc_current", "jpc_desired", "esm", "mesm", "spjesm", "spjasm", *sorted(CLASSIC_LAWS)):
+        assert name in out
