@@ -42,7 +42,7 @@ LAWS: dict[str, dict[str, Any]] = {
 }
 THRESHOLDS = [1e-3]
 ABS = {"final_translation_mm": 1e-9, "final_rotation_deg": 1e-9, "final_error_norm": 1e-15, "retreat_m": 1e-12,
-       "advance_m": 1e-12}
+       "advance_m": 1e-12, "max_qdot_cmd": 1e-15, "max_qdot_cmd_signed": 1e-15, "peak_energy_cmd": 1e-30}
 
 
 def _items() -> list[dict[str, Any]]:

@@ -120,8 +120,13 @@ def run_experiment(
 
     def items() -> Iterator[dict[str, Any]]:
         """Unfinished episodes as work items, chunked per law for the vectorized executor."""
-        size = chunk_size or max(8, min(512, math.ceil(exp.size / (max(1, len(exp.variants)) * n_workers))))
-        buffers: dict[str, list[dict[str, Any]]] = {}
+        # One chunk per worker (at most 512 episodes): a lockstep iteration costs ~1 ms whatever
+        # the chunk's size, so few large chunks; episodes dealt round-robin, so every chunk
+        # holds the same mix of laws and grid regions (the same work).
+        size = chunk_size or max(8, min(512, math.ceil(exp.size / n_workers)))
+        lanes = 1 if chunk_size else n_workers
+        buffers: dict[int, list[dict[str, Any]]] = {}
+        dealt = 0
         thresholds = list(exp.thresholds)
         for ep in episodes(exp):
             rec = ep.config.get("record", {}).get("enabled", False) if record is None else record
@@ -141,11 +146,13 @@ def run_experiment(
                 it["thresholds"] = thresholds
                 yield it
                 continue
-            buf = buffers.setdefault(ep.law, [])
+            lane = dealt % lanes
+            dealt += 1
+            buf = buffers.setdefault(lane, [])
             buf.append(it)
             if len(buf) >= size:
                 yield {"chunk": buf, "vectorize": vectorize, "thresholds": thresholds}
-                buffers[ep.law] = []
+                buffers[lane] = []
         for buf in buffers.values():
             if buf:
                 yield {"chunk": buf, "vectorize": vectorize, "thresholds": thresholds}
