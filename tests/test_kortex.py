@@ -236,6 +236,18 @@ def test_silent_arm_session_callback_stops_the_loop_with_a_named_reason(tmp_path
     assert run.log.complete
 
 
+def test_closing_over_a_lost_session_does_not_wait_the_connection_timeout_twice(tmp_path: Path) -> None:
+    drv = make_kortex_fake(fake_cfg(tmp_path, "robot.fake.silence_at_s=0.5", "robot.session_timeout_ms=50"))
+    drv.read()
+    drv.write(np.full(7, 0.1))
+    drv.clock.sleep(1.0)
+    with pytest.raises(KortexFailure):
+        drv.read()
+    t0 = drv.clock.now()
+    drv.close()  # one more Stop try (robot.connection_timeout_ms, 2 s), then CloseSession gives up in 0.2 s
+    assert drv.clock.now() - t0 == pytest.approx(2.2, abs=1e-6)
+
+
 def test_silent_arm_with_the_default_session_timeout_stops_on_timeout_and_says_the_session_is_gone(
     tmp_path: Path,
 ) -> None:

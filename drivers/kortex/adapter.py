@@ -369,7 +369,11 @@ class KortexArm:
                 self.errors.append(f"Stop at close: {exc}")
         steps: list[tuple[str, Callable[[], Any]]] = []
         if self.session is not None:
-            steps.append(("CloseSession", lambda: self.session.CloseSession(options=self.slow_opts)))
+            close_opts = self.slow_opts
+            if self.session_lost.is_set():  # nothing answers: do not wait the full connection timeout again
+                close_opts = self.api.RouterClientSendOptions()
+                close_opts.timeout_ms = min(200, self.slow_opts.timeout_ms)
+            steps.append(("CloseSession", lambda: self.session.CloseSession(options=close_opts)))
         steps.append(("SetActivationStatus", lambda: self.router.SetActivationStatus(False)))
         steps.append(("disconnect", self.transport.disconnect))
         for name, fn in steps:
@@ -419,7 +423,7 @@ class KortexDriver:
             raise ConfigError(f"inject: errors are injected into the simulator drivers only, not {cfg.driver}")
         if camera_kind == "opencv" and cfg.camera.depth == "true":
             raise ConfigError("camera.depth: true needs a simulated camera (an OpenCV camera estimates depth)")
-        from drivers.cameras import camera_intrinsics
+        from drivers.cameras import Intrinsics, camera_intrinsics
         from drivers.inject import Injector
 
         # Depth source only (camera.depth): estimated, the camera's own, unless desired is asked for.
@@ -449,6 +453,11 @@ class KortexDriver:
             self.q = unwrap_start(raw, q_ref, lo, hi)
             if camera_kind == "opencv":
                 self.camera = self._vision_camera(cfg, target.points_o, default_device)
+                # the depth source (camera.depth) sees the camera's own intrinsics (file or VisionConfig)
+                K, cal = self.camera.calib.K, self.camera.calib
+                self.inject = Injector(
+                    cfg, Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], cal.width, cal.height), model.eMc, target
+                )
         except BaseException:
             self.close()
             raise
