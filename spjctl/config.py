@@ -292,6 +292,8 @@ class RobotConfig(_Model):
         # A dumped config shows the mask: reading it back means "not given" (env, then default).
         if v is None or (isinstance(v, str) and v == SECRET_MASK):
             return SecretStr(os.environ.get(PASSWORD_ENV, "admin"))
+        if isinstance(v, int) and not isinstance(v, bool):  # YAML reads `password: 123456` as an int
+            v = str(v)
         if isinstance(v, str) and len(v) > 1024:
             raise ValueError("is longer than 1024 characters")
         return v
@@ -436,7 +438,8 @@ class RunConfig(_Model):
     scenario: ScenarioConfig = ScenarioConfig()
     target: TargetConfig = TargetConfig()
     controller: ControllerConfig = ControllerConfig()
-    robot: RobotConfig = RobotConfig()
+    # A factory, not one shared instance: robot.password's default reads the environment at load.
+    robot: RobotConfig = Field(default_factory=RobotConfig)
     camera: CameraConfig = CameraConfig()
     loop: LoopConfig = LoopConfig()
     record: RecordConfig = RecordConfig()
@@ -478,9 +481,10 @@ def format_validation_error(source: str, err: ValidationError) -> str:
     msg = first["msg"].replace("\n", " ")
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
+    secret = any(isinstance(p, str) and "password" in p for p in first["loc"])  # never echo a secret
     if "input" in first and first["type"] not in ("missing", "extra_forbidden") and not isinstance(
         first["input"], dict
-    ) and "(got " not in msg:  # a whole section as "input" says nothing (model-level checks name their fields)
+    ) and "(got " not in msg and not secret:  # a whole section as "input" says nothing
         msg += f" (got {short_repr(first['input'])})"
     if first["type"] == "extra_forbidden":
         msg = "unknown field"

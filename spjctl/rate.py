@@ -94,6 +94,37 @@ class TimingStats:
         )
 
 
+class RunningStats:
+    """Count, mean, population standard deviation, min and max of a stream, in O(1) memory.
+
+    Welford's update (Knuth, TAOCP vol. 2, 4.2.2): a real-time loop at 1 kHz for a day is
+    86 million periods, which a list of floats would hold as ~2.7 GB.
+    """
+
+    __slots__ = ("_m2", "max", "mean", "min", "n")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.mean = 0.0
+        self._m2 = 0.0
+        self.min = math.inf
+        self.max = -math.inf
+
+    def add(self, x: float) -> None:
+        self.n += 1
+        d = x - self.mean
+        self.mean += d / self.n
+        self._m2 += d * (x - self.mean)
+        if x < self.min:
+            self.min = x
+        if x > self.max:
+            self.max = x
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(max(self._m2, 0.0) / self.n) if self.n else math.nan
+
+
 class RateKeeper:
     """Start one iteration every ``period`` on ``clock``; measure what happened.
 
@@ -109,8 +140,10 @@ class RateKeeper:
         self.deadline = float(deadline)
         self.started: float | None = None  # start of the current iteration
         self._next = 0.0
-        self.periods: list[float] = []
-        self.works: list[float] = []
+        # Running statistics, not lists: memory stays constant however long the run.
+        self.periods = RunningStats()
+        self.works = RunningStats()
+        self.jitter_max = 0.0  # largest |period - dt|
         self.overruns = 0
 
     def tick(self) -> float | None:
@@ -120,7 +153,7 @@ class RateKeeper:
             self.started = now
             self._next = now + self.period
             return None
-        self.works.append(now - self.started)
+        self.works.add(now - self.started)
         if now < self._next:
             self.clock.sleep(self._next - now)
             self._next += self.period
@@ -129,7 +162,8 @@ class RateKeeper:
             self._next = now + self.period
         start = self.clock.now()
         measured = start - self.started
-        self.periods.append(measured)
+        self.periods.add(measured)
+        self.jitter_max = max(self.jitter_max, abs(measured - self.period))
         self.started = start
         return measured
 
@@ -139,20 +173,18 @@ class RateKeeper:
 
     def stats(self) -> TimingStats:
         p, w = self.periods, self.works
-        n = len(p)
-        mean = sum(p) / n if n else math.nan
-        std = math.sqrt(sum((x - mean) ** 2 for x in p) / n) if n else math.nan
+        n = p.n
         return TimingStats(
             clock="real" if getattr(self.clock, "realtime", False) else "simulated",
             dt=self.period,
             iterations=n + (1 if self.started is not None else 0),
-            period_mean=mean,
-            period_min=min(p) if n else math.nan,
-            period_max=max(p) if n else math.nan,
-            jitter_std=std,
-            jitter_max=max(abs(x - self.period) for x in p) if n else math.nan,
-            work_mean=sum(w) / len(w) if w else math.nan,
-            work_max=max(w) if w else math.nan,
+            period_mean=p.mean if n else math.nan,
+            period_min=p.min if n else math.nan,
+            period_max=p.max if n else math.nan,
+            jitter_std=p.std,
+            jitter_max=self.jitter_max if n else math.nan,
+            work_mean=w.mean if w.n else math.nan,
+            work_max=w.max if w.n else math.nan,
             overruns=self.overruns,
             deadline=self.deadline,
         )

@@ -562,3 +562,102 @@ def test_resim_takes_no_path_from_the_log(good_log: Path, tmp_path: Path) -> Non
     rc, _, err = invoke("replay", "--resim", str(bad))
     assert rc == 0, err
     assert victim.read_text() == "keep me" and not (tmp_path / "elsewhere").exists()
+
+
+# == 6. bounded resources =======================================================================
+def test_running_stats_match_the_textbook_formulas() -> None:
+    import statistics
+
+    from spjctl.rate import RunningStats
+
+    xs = [0.04, 0.041, 0.039, 0.05, 0.04, 0.0405]
+    rs = RunningStats()
+    for x in xs:
+        rs.add(x)
+    assert rs.n == 6 and rs.min == 0.039 and rs.max == 0.05
+    assert rs.mean == pytest.approx(sum(xs) / 6, rel=1e-15)
+    assert rs.std == pytest.approx(statistics.pstdev(xs), rel=1e-12)
+
+
+def test_rate_keeper_memory_does_not_grow_with_the_run() -> None:
+    """200,000 periods (2.2 h at 40 ms): the statistics are exact and nothing is kept per period."""
+    from spjctl.rate import RateKeeper, SimClock
+
+    clock = SimClock()
+    rk = RateKeeper(clock, 0.04, 0.08)
+    for k in range(200_000):
+        rk.tick()
+        clock.sleep(0.01 if k % 1000 else 0.05)  # work: 10 ms, and a 50 ms overrun every 1000th
+    st = rk.stats()
+    assert st.iterations == 200_000 and st.overruns == 200  # the work of k = 0, 1000, ..., 199000
+    assert st.work_max == pytest.approx(0.05) and st.period_max == pytest.approx(0.05)
+    assert st.period_min == pytest.approx(0.04)
+    assert not [k for k, v in vars(rk).items() if isinstance(v, list | dict | set)]
+
+
+def test_error_messages_quote_inputs_boundedly() -> None:
+    from spjctl.config import clip, short_repr
+
+    deep: list[Any] = []
+    node = deep
+    for _ in range(10_000):
+        node.append([])
+        node = node[0]
+    loop: list[Any] = [1]
+    loop.append(loop)
+    for value in (deep, loop, "x" * 10**6, 2**20_000, {"a": list(range(10**5))}):
+        assert len(short_repr(value)) <= 120
+    assert len(clip("y\n" * 10**6)) <= 200 and "\n" not in clip("a\nb")
+
+
+# == 7. secrets: robot.password ==================================================================
+SECRET = "hunter2-s3cret"
+
+
+def test_password_is_never_printed_by_config_show(tmp_path: Path) -> None:
+    (tmp_path / "c.yaml").write_text(f"driver: kortex-fake\nrobot:\n  password: {SECRET}\n")
+    rc, out, err = invoke("config", "show", str(tmp_path / "c.yaml"))
+    assert rc == 0 and SECRET not in out + err and "password: '**********'" in out
+
+
+@pytest.mark.parametrize("value", ["x" * 2000, "[13, 37]", "{a: 1}", "2.5"])
+def test_a_bad_password_is_refused_without_echoing_it(value: str) -> None:
+    rc, _, err = invoke("config", "show", "--set", f"robot.password={value}")
+    assert rc == 2 and "robot.password" in one_line(err) and value[:20] not in err and "13" not in err
+
+
+def test_a_numeric_password_is_a_password() -> None:
+    from spjctl.config import load_config
+
+    assert load_config(None, ["robot.password=123456"]).robot.password.get_secret_value() == "123456"
+
+
+def test_password_from_the_environment_reaches_the_arm_and_nothing_else(tmp_path: Path) -> None:
+    from spjctl.config import PASSWORD_ENV, load_config
+
+    # The fake arm's password is Kinova's default, "admin": a wrong one from the environment is refused.
+    rc, _, err = invoke("run", "--driver", "kortex-fake", "--no-record", env={PASSWORD_ENV: SECRET})
+    line = one_line(err)
+    assert rc == 2 and "robot.password" in line and SECRET not in line
+    import os
+
+    old = os.environ.get(PASSWORD_ENV)
+    os.environ[PASSWORD_ENV] = SECRET
+    try:
+        assert load_config(None).robot.password.get_secret_value() == SECRET
+        assert load_config(None, [f"robot.password={SECRET}x"]).robot.password.get_secret_value() == SECRET + "x"
+    finally:
+        if old is None:
+            del os.environ[PASSWORD_ENV]
+        else:
+            os.environ[PASSWORD_ENV] = old
+
+
+def test_password_is_never_written_to_a_log_or_shown_by_info(tmp_path: Path) -> None:
+    log = tmp_path / "run.mcap"
+    rc, _, err = invoke("run", "--set", f"robot.password={SECRET}", "--set", "loop.max_iterations=5",
+                        "--log", str(log), "-q")
+    assert rc == 1 and log.exists(), err
+    assert SECRET.encode() not in log.read_bytes()
+    rc, out, err = invoke("info", str(log))
+    assert rc == 0 and SECRET not in out + err and "**********" in out
