@@ -55,6 +55,19 @@ class DHChain:
     base: Array = field(default_factory=lambda: np.eye(4))
     tool: Array = field(default_factory=lambda: np.eye(4))
 
+    def __post_init__(self) -> None:
+        # The constants of the hot-path walk as Python floats, once (cos/sin of alpha, the base).
+        b = self.base
+        object.__setattr__(
+            self,
+            "_consts",
+            (
+                tuple(float(v) for v in b[:3, :3].reshape(-1)),
+                (float(b[0, 3]), float(b[1, 3]), float(b[2, 3])),
+                tuple((r.sign, r.offset, r.a, r.d, math.cos(r.alpha), math.sin(r.alpha)) for r in self.rows),
+            ),
+        )
+
     @property
     def n(self) -> int:
         return len(self.rows)
@@ -97,19 +110,15 @@ class DHChain:
 
     def _walk(self, q: Array) -> tuple[tuple[float, ...], tuple[float, float, float], list[tuple[float, ...]]]:
         """Last joint frame (R row-major, p) and each joint's (z, origin), on Python floats."""
-        b = self.base
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(v) for v in b[:3, :3].reshape(-1))
-        px, py, pz = float(b[0, 3]), float(b[1, 3]), float(b[2, 3])
+        (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz), rows = self._consts  # type: ignore[attr-defined]
         cols: list[tuple[float, ...]] = []
-        for r, qi in zip(self.rows, q, strict=True):
-            sg = r.sign
+        for (sg, off, a, d, ca, sa), qi in zip(rows, _floats(q), strict=True):
             cols.append((r02 * sg, r12 * sg, r22 * sg, px, py, pz))
-            th = sg * float(qi) + r.offset
+            th = sg * qi + off
             ct, st = math.cos(th), math.sin(th)
-            ca, sa = r.cos_alpha, r.sin_alpha
             # A = Rz(th) Tz(d) Tx(a) Rx(alpha): columns x = (ct, st, 0), y = (-st ca, ct ca, sa),
             # z = (st sa, -ct sa, ca), origin (a ct, a st, d); then R <- R A[:3,:3], p <- p + R A[:3,3].
-            ox, oy, oz = r.a * ct, r.a * st, r.d
+            ox, oy, oz = a * ct, a * st, d
             px, py, pz = (
                 px + r00 * ox + r01 * oy + r02 * oz,
                 py + r10 * ox + r11 * oy + r12 * oz,
@@ -121,6 +130,11 @@ class DHChain:
             r20, r21, r22 = r20 * ct + r21 * st, r20 * yx + r21 * yy + r22 * sa, r20 * zx + r21 * zy + r22 * ca
         return (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz), cols
 
+
+
+def _floats(q: Array) -> list[float]:
+    """q as Python floats (``tolist`` is the cheapest way out of an array)."""
+    return q.tolist() if isinstance(q, np.ndarray) else [float(v) for v in q]
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> Array:
@@ -177,8 +191,13 @@ class URDFChain:
         origins = []
         for j in self.joints:
             O = j.origin
-            origins.append((tuple(float(v) for v in O[:3, :3].reshape(-1)), tuple(float(v) for v in O[:3, 3])))
+            origins.append(
+                (tuple(float(v) for v in O[:3, :3].reshape(-1)), tuple(float(v) for v in O[:3, 3]), float(j.axis_sign))
+            )
         object.__setattr__(self, "_origins", tuple(origins))
+        b = self.base
+        base_R = tuple(float(v) for v in b[:3, :3].reshape(-1))
+        object.__setattr__(self, "_base", (base_R, (float(b[0, 3]), float(b[1, 3]), float(b[2, 3]))))
 
     @property
     def n(self) -> int:
@@ -218,11 +237,9 @@ class URDFChain:
         return _pose_and_jacobian(*self._walk(q), self.tool)
 
     def _walk(self, q: Array) -> tuple[tuple[float, ...], tuple[float, float, float], list[tuple[float, ...]]]:
-        b = self.base
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (float(v) for v in b[:3, :3].reshape(-1))
-        px, py, pz = float(b[0, 3]), float(b[1, 3]), float(b[2, 3])
+        (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz) = self._base  # type: ignore[attr-defined]
         cols: list[tuple[float, ...]] = []
-        for (o, t), j, qi in zip(self._origins, self.joints, q, strict=True):  # type: ignore[attr-defined]
+        for (o, t, sg), qi in zip(self._origins, _floats(q), strict=True):  # type: ignore[attr-defined]
             # p <- p + R t; R <- R O (the joint's frame), then R <- R Rz(s q).
             px, py, pz = (
                 px + r00 * t[0] + r01 * t[1] + r02 * t[2],
@@ -245,9 +262,8 @@ class URDFChain:
                 r20 * o01 + r21 * o11 + r22 * o21,
                 r20 * o02 + r21 * o12 + r22 * o22,
             )
-            sg = j.axis_sign
             cols.append((r02 * sg, r12 * sg, r22 * sg, px, py, pz))  # z is unchanged by Rz
-            th = sg * float(qi)
+            th = sg * qi
             c, s = math.cos(th), math.sin(th)
             r00, r01 = r00 * c + r01 * s, -r00 * s + r01 * c
             r10, r11 = r10 * c + r11 * s, -r10 * s + r11 * c
