@@ -89,6 +89,9 @@ except ImportError:  # pragma: no cover
 Array = np.ndarray
 
 TAG_ID = 0
+#: Corner error of the rendered camera's detection, px (the worst measured, module docstring): its
+#: noise model, for the tie break (a roll command below the noise is a tie, spjctl.tiebreak).
+CORNER_NOISE_PX = 0.15
 MARGIN_CELLS = 2  # white cells around the black square on the plate
 CELL_TEXELS = 64  # texture resolution: 64 texels a cell, far finer than a pixel
 SUPERSAMPLE = 3  # sub-pixels per pixel (each way) in the tag's region

@@ -183,7 +183,8 @@ class SimDriver:
             eMc=self.inject.eMc,
             roll_joint=model.roll_joint,
             s_star=self.inject.s_star,
-            feature_noise=self.inject.feature_noise(cfg.camera.noise_px) if cfg.camera.kind == "analytic" else None,
+            kinematics=model.chain,
+            feature_noise=self.inject.feature_noise(self._noise_px(cfg)),
             injected=self.inject.injected,
         )
         self.arm = PyBulletArm(_checked_urdf(model))
@@ -221,6 +222,16 @@ class SimDriver:
         """A link's pose as PyBullet has it (float32), the arm synced to q first."""
         self.sync_scene()
         return self.arm.link_pose(link)
+
+    @staticmethod
+    def _noise_px(cfg: RunConfig) -> float:
+        """Pixel noise of the camera's model: the analytic camera's injected noise, the rendered
+        camera's measured corner error."""
+        if cfg.camera.kind == "analytic":
+            return cfg.camera.noise_px
+        from drivers.rendered_camera import CORNER_NOISE_PX
+
+        return CORNER_NOISE_PX
 
     def read(self) -> Observation:
         # One pass over the joints gives the camera pose and eJe at this q; the loop asks for

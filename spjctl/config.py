@@ -168,13 +168,23 @@ class PartJacobianEntry(_Model):
 
 
 class TieBreakConfig(_Model):
-    """Deterministic exit from the 180 deg equilibrium of roll-first mode (see laws.spj)."""
+    """Exit from the 180 deg ties of roll-first mode (spjctl.tiebreak, laws.spj)."""
 
+    #: Floor of the roll command when the tie break fires, kappa |e| / |a|; 0 disables it.
     kappa: float = Field(0.05, ge=0, description="0 disables the tie break")
-    #: Within this distance of 180 deg the sign of delta is round-off: use `direction`.
-    band_deg: float = Field(0.5, ge=0)
-    #: Camera roll direction about +z (optical axis) when delta is ambiguous.
+    #: A round-off tie: |a.e| <= tol |a| |e| (the law's own roll command is round-off).
+    tol: float = Field(1e-12, ge=0)
+    #: A goal tie: |delta| within this of 180 deg (both turns equally long to within it).
+    band_deg: float = Field(0.25, ge=0)
+    #: A turn is feasible when the goal's joint vector keeps this distance from the limits.
+    margin_deg: float = Field(1.0, ge=0)
+    #: Camera roll direction about +z (optical axis) when both turns tie in length and margin.
     direction: Literal[1, -1] = 1
+    #: "ties" (spjctl.tiebreak); "band": the rule before issue 13, which fired while
+    #: |a.e| < kappa |a| |e| (within ~2 deg of 180 deg) in the direction of -sign(delta), or
+    #: `direction` within band_deg of 180 deg. Kept so that older logs replay exactly (their
+    #: recorded config has no tie_break.tol; replay reads them with this rule).
+    rule: Literal["ties", "band"] = "ties"
 
 
 class ClassicLawsConfig(_Model):

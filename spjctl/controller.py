@@ -18,6 +18,7 @@ from spjctl.classic_task import CLASSIC_LAWS, ClassicTask
 from spjctl.config import ConfigError, ControllerConfig, GainConfig
 from spjctl.geometry import inv_h, roll_error, twist_transform
 from spjctl.step import SIGMA_FULL, SIGMA_RFM, ControlOutput
+from spjctl.tiebreak import ArmKinematics, TieBreak
 
 Array = np.ndarray
 
@@ -60,6 +61,9 @@ class Controller:
         eMc: Array,
         n_joints: int,
         roll_joint: int,
+        kinematics: ArmKinematics | None = None,
+        q_limits: tuple[Array, Array] | None = None,
+        feature_noise: float | None = None,
     ) -> None:
         self.cfg = cfg
         self.s_star = np.asarray(s_star, dtype=float)
@@ -74,6 +78,11 @@ class Controller:
         self.J_p = laws.part_jacobian(n_joints, entries)
         rolls = [j for j, axis, _ in entries if axis == 5]
         self.tie_joint = rolls[0] if rolls else -1
+        # Which way at a 180 deg tie: needs the arm's model and limits to see where each turn ends.
+        self.tie = TieBreak(
+            cfg.tie_break, max(self.tie_joint, 0), self.cdMo, eMc, self.cVe[5], kinematics, q_limits,
+            feature_noise, self.s_star.size,
+        )
         self.gain = make_gain(cfg.gain)
         self.switching = cfg.law in ("spjasm", "spjesm")
         self.epsilon = math.radians(cfg.epsilon_deg)
@@ -93,6 +102,7 @@ class Controller:
         self.sigma = 0
         if self.classic is not None:
             self.classic.reset()
+        self.tie.reset()
 
     def _update_sigma(self, delta: float) -> int:
         """Switching signal of (25)-(26): RFM while |delta| > epsilon."""
@@ -106,22 +116,15 @@ class Controller:
             return SIGMA_RFM
         return SIGMA_FULL
 
-    def _tie_dir(self, delta: float, eJe: Array) -> float:
-        """Joint direction that rolls the camera so |delta| shrinks.
+    def _tie(self, ae: float, na: float, ne: float, delta: float, cMo: Array | None, eJe: Array) -> float | None:
+        """Joint direction of the tie break's floor command, or None (spjctl.tiebreak)."""
+        if self.tie_joint < 0:
+            return None
+        return self.tie(ae, na, ne, delta, cMo, eJe)
 
-        The camera's own roll rate from the roll joint is w = (cVe eJe)[5, j];
-        delta grows with the camera's w_z, so the joint must turn with sign
-        -sign(delta) * sign(w). Within band_deg of 180 deg the sign of delta is
-        round-off, and the configured camera direction is used instead.
-        """
-        tb = self.cfg.tie_break
-        w = float(self.cVe[5] @ eJe[:, self.tie_joint])
-        sw = 1.0 if w >= 0.0 else -1.0
-        if not math.isfinite(delta) or math.pi - abs(delta) <= math.radians(tb.band_deg):
-            return float(tb.direction) * sw
-        return (-1.0 if delta > 0.0 else 1.0) * sw
-
-    def step(self, s: Array, Z: Array, cMo: Array | None, eJe: Array) -> ControlOutput:
+    def step(self, s: Array, Z: Array, cMo: Array | None, eJe: Array, q: Array | None = None) -> ControlOutput:
+        """One command; ``q`` (the joint state) lets the tie break check the joint limits."""
+        self.tie.q = q
         if not self._checked:
             self.check_part_jacobian(eJe)
         if self._fast is not None:
@@ -163,8 +166,11 @@ class Controller:
             out, sigma = self.classic.step(s, Z, cMo, e, L_s, eJe, self.gain)
         elif sigma == SIGMA_RFM:
             kappa = self.cfg.tie_break.kappa if self.tie_joint >= 0 else 0.0
-            tie_dir = self._tie_dir(delta, eJe) if kappa > 0.0 else 1.0
-            out = laws.spj(e, L_s, self.L_star, self.cVe, self.J_p, self.gain, kappa, self.tie_joint, tie_dir)
+
+            def tie(ae: float, na: float, ne: float) -> float | None:
+                return self._tie(ae, na, ne, delta, cMo, eJe)
+
+            out = laws.spj(e, L_s, self.L_star, self.cVe, self.J_p, self.gain, kappa, self.tie_joint, tie)
         elif sigma == SIGMA_FULL or law == "esm":
             out = laws.esm(e, L_s, self.L_star, self.cVe, eJe, self.gain)
         elif law == "mjp":

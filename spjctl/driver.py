@@ -55,8 +55,12 @@ class DriverInfo:
     #: Desired features (k, 2) as this camera reports them at the desired pose, when they are
     #: not the target model's (a miscalibrated simulated camera: teach-by-showing).
     s_star: Array | None = None
+    #: The arm's kinematic model (fMe(q), eJe(q); spjctl.kinematics.DHChain): the tie break
+    #: predicts with it where each turn ends in joint space. None = the roll joint alone.
+    kinematics: Any = None
     #: RMS of |e|_2 that the camera's pixel noise alone gives (its noise floor, normalized
-    #: units), when the camera has a noise model; None = none (loop.settle_factor).
+    #: units), when the camera has a noise model; None = none. The loop's settled outcome
+    #: (loop.settle_factor) and the tie break's noise allowance use it.
     feature_noise: float | None = None
     #: Errors a simulation study injected (drivers.inject), recorded in the log; None = none.
     injected: dict[str, Any] | None = None

@@ -220,7 +220,7 @@ class StepOwner(Protocol):
 
     def _update_sigma(self, delta: float) -> int: ...
 
-    def _tie_dir(self, delta: float, eJe: Array) -> float: ...
+    def _tie(self, ae: float, na: float, ne: float, delta: float, cMo: Array | None, eJe: Array) -> float | None: ...
 
     def reference_step(self, s: Array, Z: Array, cMo: Array | None, eJe: Array) -> ControlOutput: ...
 
@@ -355,9 +355,10 @@ class FastStep:
             if self.kappa > 0.0:
                 a = J[:, self.tie_joint]
                 na = float(np.linalg.norm(a))
-                if na > 0.0 and err_norm > 0.0 and abs(float(a @ e)) < self.kappa * na * err_norm:
+                d = ctrl._tie(float(a @ e), na, err_norm, delta, cMo, eJe) if na > 0.0 and err_norm > 0.0 else None
+                if d is not None:
                     u = np.zeros_like(u)
-                    u[self.tie_joint] = -ctrl._tie_dir(delta, eJe) * self.kappa * err_norm / na
+                    u[self.tie_joint] = -d * self.kappa * err_norm / na
                     tie = True
             lam = self._lam(err_inf, max(map(abs, u.tolist())), 2.0)
             qdot = u * (-(2.0 * lam))
@@ -423,8 +424,9 @@ class FastStep:
         uj = ae / aa
         if self.kappa > 0.0 and self.tie_joint == j:
             na = math.sqrt(aa)
-            if err_norm > 0.0 and abs(ae) < self.kappa * na * err_norm:
-                uj = -self.ctrl._tie_dir(delta, eJe) * self.kappa * err_norm / na
+            d = self.ctrl._tie(ae, na, err_norm, delta, cMo, eJe) if err_norm > 0.0 else None
+            if d is not None:
+                uj = -d * self.kappa * err_norm / na
                 tie = True
         lam = self._lam(err_inf, abs(uj), 2.0)
         qdot[j] = -(2.0 * lam) * uj

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -337,3 +338,28 @@ def urdf_fk_and_jacobian(chain: URDFChain, q: Array) -> tuple[Array, Array, Arra
 
 #: What a kinematic model's chain offers (both chain kinds above).
 KinematicChain = DHChain | URDFChain
+Chain = DHChain | URDFChain
+
+
+def chain_to_dict(chain: Chain) -> dict[str, Any]:
+    """A kinematic chain as plain lists (recorded in a log's driver_info, :func:`chain_from_dict`)."""
+    out: dict[str, Any] = {
+        "base": np.asarray(chain.base, dtype=np.float64).reshape(-1).tolist(),
+        "tool": np.asarray(chain.tool, dtype=np.float64).reshape(-1).tolist(),
+    }
+    if isinstance(chain, DHChain):
+        out["rows"] = [[r.a, r.d, r.alpha, r.offset, r.sign] for r in chain.rows]
+    else:
+        out["urdf_joints"] = [[list(j.xyz), list(j.rpy), j.axis_sign] for j in chain.joints]
+    return out
+
+
+def chain_from_dict(d: dict[str, Any]) -> Chain:
+    base = np.asarray(d["base"], dtype=np.float64).reshape(4, 4)
+    tool = np.asarray(d["tool"], dtype=np.float64).reshape(4, 4)
+    if "rows" in d:
+        return DHChain(tuple(DHRow(*map(float, r)) for r in d["rows"]), base, tool)
+    joints = tuple(
+        URDFJoint(tuple(map(float, xyz)), tuple(map(float, rpy)), float(sg)) for xyz, rpy, sg in d["urdf_joints"]
+    )
+    return URDFChain(joints, base, tool)

@@ -204,35 +204,33 @@ def spj(
     lam: Gain,
     tie_kappa: float = 0.0,
     tie_joint: int = -1,
-    tie_dir: float = 1.0,
+    tie: Callable[[float, float, float], float | None] | None = None,
 ) -> LawOutput:
     """Roll-first command of SPJESM/SPJASM: q_dot = -2 lambda J_sp^+ e (25)-(26), sigma = 2.
 
-    Equilibrium break (spjctl's addition, SPEC section 2): at exactly 180 deg the
-    symmetric error is orthogonal to the roll column a of J_sp (a.e = 0) and the
-    law commands ~1e-15, leaving the equilibrium only through round-off. When
-    ``tie_kappa`` > 0 and the part of e that J_sp can act on is below
-    ``tie_kappa`` * |e| (|a.e|/|a| < kappa |e|), the unscaled roll command is
-    replaced by its floor kappa |e| / |a| with joint direction ``tie_dir``
-    (+1/-1). At the band's edge the floor equals the law's own magnitude, so
-    the command is continuous in size; the caller picks ``tie_dir`` (from the
-    sign of delta, or a configured direction when delta is ambiguous).
+    Tie break (spjctl's addition, SPEC section 2; spjctl.tiebreak): at exactly
+    180 deg the symmetric error is orthogonal to the roll column a of J_sp
+    (a.e = 0) and the law commands round-off. ``tie(a.e, |a|, |e|)`` decides
+    whether this is a tie and returns the joint direction (+1/-1) to take, or
+    None; when it returns a direction and ``tie_kappa`` > 0, the unscaled roll
+    command is replaced by the floor kappa |e| / |a| that way.
     """
     J = switched_part_jacobian(L_s, L_star, cVe, J_p)
     u, rank, cond = pinv_solve(J, e)
     # A joint outside J_p's support has a zero column, so J^+ has a zero row there; LAPACK's
     # SVD can leave ~1e-17 in it (measured on a Jaco-2 state): keep those joints exactly still.
     u[~J.any(axis=0)] = 0.0
-    tie = False
-    if tie_kappa > 0.0 and tie_joint >= 0:
+    tie_hit = False
+    if tie_kappa > 0.0 and tie_joint >= 0 and tie is not None:
         a = J[:, tie_joint]
         na, ne = float(np.linalg.norm(a)), float(np.linalg.norm(e))
-        if na > 0.0 and ne > 0.0 and abs(float(a @ e)) < tie_kappa * na * ne:
+        d = tie(float(a @ e), na, ne) if na > 0.0 and ne > 0.0 else None
+        if d is not None:
             u = np.zeros_like(u)
-            u[tie_joint] = -tie_dir * tie_kappa * ne / na
-            tie = True
+            u[tie_joint] = -d * tie_kappa * ne / na
+            tie_hit = True
     lam_v = _gain(lam, e, u, 2.0)
-    return LawOutput(-(2.0 * lam_v) * u, J, cond, rank, lam_v, tie)
+    return LawOutput(-(2.0 * lam_v) * u, J, cond, rank, lam_v, tie_hit)
 
 
 def adaptive_gain(x: float, lam0: float, lam_inf: float, slope0: float) -> float:

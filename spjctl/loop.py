@@ -72,7 +72,10 @@ class RunResult:
 def build_controller(cfg: RunConfig, driver: Driver, target: Target) -> Controller:
     info = driver.info
     s_star = target.s_star if info.s_star is None else info.s_star  # a taught s* (drivers.inject)
-    return Controller(cfg.controller, s_star, target.Z_star, target.cdMo, info.eMc, info.n_joints, info.roll_joint)
+    return Controller(
+        cfg.controller, s_star, target.Z_star, target.cdMo, info.eMc, info.n_joints, info.roll_joint,
+        info.kinematics, (info.q_min, info.q_max), info.feature_noise,
+    )
 
 
 def _finite(*arrays: np.ndarray | None) -> bool:
@@ -126,7 +129,7 @@ def run_loop(
                 sink.iteration(IterationRecord(k, obs, None, None, zero))
                 break
             eJe = driver.eJe(obs.q)
-            out = ctrl.step(obs.s, obs.Z, obs.cMo, eJe)
+            out = ctrl.step(obs.s, obs.Z, obs.cMo, eJe, obs.q)
             if out.sigma != sigma_prev:
                 sink.event(obs.t, "mode_switch", {"k": k, "from": sigma_prev, "to": out.sigma})
                 sigma_prev = out.sigma

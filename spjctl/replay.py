@@ -20,6 +20,7 @@ import orjson
 
 from spjctl.config import ConfigError, RunConfig, clip, validate
 from spjctl.controller import Controller
+from spjctl.kinematics import chain_from_dict
 from spjctl.record import T_CMD, T_EVENT, T_OBS, LogData, LogError, PartialLogError, read_log
 from spjctl.target import Target
 
@@ -56,6 +57,10 @@ def log_config(data: LogData, check_driver: bool = False) -> RunConfig:
     """The recorded config (open-loop replay needs no driver: its model is not checked)."""
     with malformed(lambda: f"{data.path}: metadata spjctl.config"):
         raw = data.config
+        tb = raw.get("controller", {}).get("tie_break") if isinstance(raw, dict) else None
+        if isinstance(tb, dict) and "tol" not in tb and "rule" not in tb:
+            # Recorded before issue 13's tie break: replay with the rule it ran (tie_break.rule "band").
+            raw = {**raw, "controller": {**raw["controller"], "tie_break": {**tb, "rule": "band"}}}
     return validate(raw, f"{data.path} (recorded config)", check_driver)
 
 
@@ -74,7 +79,17 @@ def _controller_from_log(data: LogData, cfg: RunConfig) -> Controller:
     s_star = target.s_star  # unless the camera taught its own (drivers.inject)
     if "s_star" in di:
         s_star = np.asarray(orjson.loads(di["s_star"]), dtype=np.float64).reshape(-1, 2)
-    return Controller(cfg.controller, s_star, target.Z_star, target.cdMo, eMc, n, int(di["roll_joint"]))
+    kin = chain_from_dict(orjson.loads(di["kinematics"])) if "kinematics" in di else None
+    limits = None
+    if "q_min" in di and "q_max" in di:
+        # JSON has no infinity: a continuous joint's limits are recorded as null.
+        lo = [-math.inf if v is None else v for v in orjson.loads(di["q_min"])]
+        hi = [math.inf if v is None else v for v in orjson.loads(di["q_max"])]
+        limits = (np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
+    noise = float(di["feature_noise"]) if "feature_noise" in di else None
+    return Controller(
+        cfg.controller, s_star, target.Z_star, target.cdMo, eMc, n, int(di["roll_joint"]), kin, limits, noise
+    )
 
 
 def resim_config(data: LogData) -> RunConfig:
@@ -152,7 +167,7 @@ def _replay_steps(
         q = np.asarray(o["q"], dtype=np.float64)
         eJe = _mat(o["eJe"], (6, q.size))
         s = _mat(o["s"], (-1, 2))
-        out = ctrl.step(s, np.asarray(o["Z"], dtype=np.float64), _mat(o.get("cMo"), (4, 4)), eJe)
+        out = ctrl.step(s, np.asarray(o["Z"], dtype=np.float64), _mat(o.get("cMo"), (4, 4)), eJe, q)
         if c.get("qdot_cmd") is None:  # version 2 leaves a non-finite command out of the log
             d = 0.0 if not np.isfinite(out.qdot).all() else float("inf")
         else:

@@ -66,7 +66,7 @@ def test_same_bytes_as_the_inline_writer(tmp_path: Path) -> None:
     data = read_log(b)
     assert data.complete and not data.problems
     n = len(data.topic(T_OBS))
-    assert n == 176 and len(data.topic(T_CTRL)) == n == len(data.topic(T_CMD)) == len(data.topic(T_TF))
+    assert n == 177 and len(data.topic(T_CTRL)) == n == len(data.topic(T_CMD)) == len(data.topic(T_TF))
 
 
 def test_same_messages_with_frequent_flushes(tmp_path: Path) -> None:
@@ -80,7 +80,7 @@ def test_same_messages_with_frequent_flushes(tmp_path: Path) -> None:
         assert da.log_times.get(topic) == db.log_times.get(topic), topic
     # The official seeking reader agrees (summary, indexes).
     with open(b, "rb") as f:
-        assert sum(1 for _ in make_reader(f).iter_messages(topics=[T_OBS])) == 176
+        assert sum(1 for _ in make_reader(f).iter_messages(topics=[T_OBS])) == 177
 
 
 def _hand_records() -> list[IterationRecord]:

@@ -45,11 +45,14 @@ def test_rfm_comes_first(tmp_path: Path) -> None:
     assert sig[:n_rfm] == [2] * n_rfm and set(sig[n_rfm:]) == {1}
 
 
-def test_exact_180_lasts_no_longer_in_rfm_than_179() -> None:
+def test_exact_180_lasts_about_as_long_in_rfm_as_179() -> None:
+    # The tie break fires once (the round-off tie of the first step), then the law turns by itself:
+    # 180 deg is 1 deg farther than 179 deg, at most one or two iterations more of roll-first mode.
     r180 = run("default.yaml")
     r179 = run("default.yaml", "scenario.roll_deg=179")
     assert r180.converged and r179.converged
-    assert r180.metrics.rfm_iterations <= r179.metrics.rfm_iterations
+    assert r180.metrics.tie_break_iterations == 1 and r179.metrics.tie_break_iterations == 0
+    assert 0 <= r180.metrics.rfm_iterations - r179.metrics.rfm_iterations <= 2
 
 
 def test_without_tie_break_180_leaves_by_round_off_only() -> None:
@@ -84,6 +87,9 @@ def test_unsaturated_esm_blows_up(deg: int) -> None:
 
 
 def test_joint_limit_is_a_named_failure() -> None:
-    # The ViSP simulator's joint 6 stops at +-184 deg: a start at 180 deg rolled the other way can't turn.
-    r = run("default.yaml", "robot.joint_limits=simulator", "robot.q0=[0, -1.5708, 3.1416, 0, 1.5708, 3.2]")
+    # The ViSP simulator's joint 6 stops at +-184 deg: from q6 = 183.3 deg, a start at 170 deg (no tie:
+    # the law turns the shorter way, +170 deg of joint 6) cannot turn.
+    r = run("default.yaml", "robot.joint_limits=simulator", "robot.q0=[0, -1.5708, 3.1416, 0, 1.5708, 3.2]",
+            "scenario.roll_deg=170")
     assert r.reason == "joint_limit"
+    assert r.metrics.tie_break_iterations == 0

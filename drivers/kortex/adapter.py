@@ -415,6 +415,7 @@ class KortexDriver:
             qdot_max=qdot_max,
             eMc=model.eMc,
             roll_joint=model.roll_joint,
+            kinematics=model.chain,
             simulated=False,
         )
         self._hw_qdot_max = hw.copy()

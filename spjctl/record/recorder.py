@@ -29,6 +29,7 @@ import orjson
 
 from spjctl.config import RunConfig, config_to_dict
 from spjctl.driver import DriverInfo
+from spjctl.kinematics import DHChain, URDFChain, chain_to_dict
 from spjctl.record.schemas import SCHEMA_VERSION, T_EVENT, T_IMAGE, _dumps, _ns, clean, versions
 from spjctl.record.writer import (
     _all_finite,
@@ -141,6 +142,10 @@ class McapRecorder:
         }
         if info.s_star is not None:  # a taught s* (drivers.inject): replay needs it
             meta["driver_info"]["s_star"] = _dumps(_flat(info.s_star)).decode()
+        if info.feature_noise is not None:  # the tie break's noise allowance: replay needs it
+            meta["driver_info"]["feature_noise"] = repr(float(info.feature_noise))
+        if isinstance(info.kinematics, DHChain | URDFChain):  # the tie break's arm model: replay needs it
+            meta["driver_info"]["kinematics"] = orjson.dumps(chain_to_dict(info.kinematics)).decode()
         if info.injected is not None:  # the errors of a simulation study, as drawn
             meta["driver_info"]["injected"] = orjson.dumps(info.injected).decode()
         self._failed: str | None = None

@@ -62,6 +62,8 @@ def vector_reason(cfg: RunConfig) -> str | None:
         return "camera noise (seeded per episode in the loop)"
     if cfg.inject.active() or cfg.camera.depth not in (None, "true"):
         return "injected errors (inject.*, camera.depth)"
+    if c.tie_break.rule != "ties":
+        return "tie_break.rule band (the older rule, kept for replay)"
     if cfg.camera.fov == "enforce":
         return "camera.fov enforce"
     if cfg.safety.accel_limit is not None:
@@ -133,7 +135,8 @@ def _params(cfgs: list[RunConfig], model: Model) -> dict[str, Array]:
     fRc, ftc = bt.compose(fRe, fte, np.broadcast_to(eRc, fRe.shape), etc)
     for i, cfg in enumerate(cfgs):
         tg = Target(cfg)
-        ctrl = Controller(cfg.controller, tg.s_star, tg.Z_star, tg.cdMo, model.eMc, n, model.roll_joint)
+        ctrl = Controller(cfg.controller, tg.s_star, tg.Z_star, tg.cdMo, model.eMc, n, model.roll_joint,
+                          model.chain, (model.q_min, model.q_max))
         cc, g, lp = cfg.controller, cfg.controller.gain, cfg.loop
         j = int(np.flatnonzero(np.any(ctrl.J_p != 0.0, axis=0))[0])
         w = ctrl.cVe @ ctrl.J_p[:, j]
@@ -151,11 +154,15 @@ def _params(cfgs: list[RunConfig], model: Model) -> dict[str, Array]:
             lam_inf=g.lam_inf, slope0=g.slope0, gin=GAIN_INPUTS[g.input], switching=ctrl.switching,
             eps=ctrl.epsilon, hyst=ctrl.hysteresis, hyst_mode=cc.switching == "hysteresis", rfm_joint=j, w=w,
             lsw=ctrl.L_star @ w, kappa=cc.tie_break.kappa if ctrl.tie_joint >= 0 else 0.0,
-            tie_joint=ctrl.tie_joint, band=math.radians(cc.tie_break.band_deg), direction=float(cc.tie_break.direction),
+            tie_joint=ctrl.tie_joint, band=math.radians(cc.tie_break.band_deg), tie_tol=cc.tie_break.tol,
+            tie_obj=ctrl.tie,
             thr=lp.threshold, coarse=lp.coarse_threshold, divf=lp.divergence_factor, max_it=lp.max_iterations,
             dt=lp.dt, sat=cfg.robot.saturate, vmax=vmax, guard_v=cfg.robot.saturate or not model.simulated,
             q_min=model.q_min, q_max=model.q_max, lo=model.q_min + margin, hi=model.q_max - margin, margin=margin)
+    tie_objs = cols.pop("tie_obj")
     P = {k: np.asarray(v) for k, v in cols.items()}
+    P["tie_obj"] = np.empty(len(tie_objs), dtype=object)  # each episode's spjctl.tiebreak.TieBreak
+    P["tie_obj"][:] = tie_objs
     P["q0"] = q0
     return P
 
@@ -166,18 +173,25 @@ def _gain(G: dict[str, Array], sel: Array, err_inf: Array, u_inf: Array, factor:
     return np.where(G["const"][sel], G["lam"][sel], lam)
 
 
-def _tie_dir(G: dict[str, Array], sel: Array, delta: Array, eJe: Array) -> Array:
-    """:meth:`Controller._tie_dir`: the joint direction that shrinks |delta|."""
-    tj = G["tie_joint"][sel]
-    col = eJe[np.arange(len(sel)), :, np.maximum(tj, 0)]
-    w = np.einsum("bi,bi->b", G["cVe"][sel][:, 5, :], col)
-    sw = np.where(w >= 0.0, 1.0, -1.0)
-    amb = ~np.isfinite(delta) | (math.pi - np.abs(delta) <= G["band"][sel])
-    return np.where(amb, G["direction"][sel] * sw, np.where(delta > 0.0, -1.0, 1.0) * sw)
+def _tie_dirs(G: dict[str, Array], sel: Array, cand: Array, ae: Array, na: Array, err: Array, delta: Array,
+              cR: Array, ct: Array, eJe: Array, q: Array) -> Array:
+    """Joint direction of the tie break's floor for the candidates (NaN: none), from each episode's own
+    :class:`spjctl.tiebreak.TieBreak` (the loop's rule and state; candidates are the few steps at a tie)."""
+    d = np.full(len(sel), np.nan)
+    for b in np.flatnonzero(cand):
+        i = sel[b]
+        tb = G["tie_obj"][i]
+        cMo = np.eye(4)
+        cMo[:3, :3], cMo[:3, 3] = cR[i], ct[i]
+        tb.q = q[i]
+        r = tb(float(ae[b]), float(na[b]), float(err[b]), float(delta[b]), cMo, eJe[i])
+        if r is not None:
+            d[b] = r
+    return d
 
 
 def _law(G: dict[str, Array], sigma: Array, s: Array, Z: Array, e: Array, err: Array, err_inf: Array,
-         delta: Array, cR: Array, ct: Array, eJe: Array, cmax: Array) -> tuple[Array, ...]:
+         delta: Array, cR: Array, ct: Array, eJe: Array, cmax: Array, q: Array) -> tuple[Array, ...]:
     """(qdot, cond, lam, tie, rank) of every active episode's law."""
     A, n = eJe.shape[0], eJe.shape[2]
     qdot = np.zeros((A, n))
@@ -195,10 +209,15 @@ def _law(G: dict[str, Array], sigma: Array, s: Array, Z: Array, e: Array, err: A
             na = np.sqrt(aa)
             kap = G["kappa"][rfm]
             brk = (kap > 0.0) & (G["tie_joint"][rfm] == G["rfm_joint"][rfm]) & (err[rfm] > 0.0) & (aa > 0.0)
-            brk &= np.abs(ae) < kap * na * err[rfm]
-            if brk.any():
-                d = _tie_dir(G, rfm, delta[rfm], eJe[rfm])
-                uj = np.where(brk, -d * kap * err[rfm] / na, uj)
+            # Where the tie break can fire (spjctl.tiebreak): a round-off tie, a 180 deg goal tie, or a push on.
+            cand = brk & ((np.abs(ae) <= G["tie_tol"][rfm] * na * err[rfm])
+                          | (math.pi - np.abs(delta[rfm]) <= G["band"][rfm])
+                          | np.fromiter((G["tie_obj"][i].latched is not None for i in rfm), bool, rfm.size))
+            brk = np.zeros(rfm.size, bool)
+            if cand.any():
+                d = _tie_dirs(G, rfm, cand, ae, na, err[rfm], delta[rfm], cR, ct, eJe, q)
+                brk = np.isfinite(d)
+                uj = np.where(brk, -np.where(brk, d, 0.0) * kap * err[rfm] / na, uj)
         lr = _gain(G, rfm, err_inf[rfm], np.abs(uj), 2.0)
         qdot[rfm, G["rfm_joint"][rfm]] = -(2.0 * lr) * uj
         lam[rfm], tie[rfm] = lr, brk
@@ -314,7 +333,7 @@ def _iterate(chain: DHChain, k: int, act: Array, G: dict[str, Array], P: dict[st
     with np.errstate(all="ignore"):
         qdot, cond, _lam, tie, _rank = _law(G, sig, np.where(ok[:, None], s, 0.0), np.where(ok[:, None], Z, 1.0), e,
                                            err, err_inf, delta, cR, ct, eJe,
-                                           np.minimum(acc.max_cond[act], acc.cond_full[act]))
+                                           np.minimum(acc.max_cond[act], acc.cond_full[act]), qa)
     sigma[act] = sig
     lin = ok & np.isnan(cond)  # the reference raises LinAlgError on a non-finite task Jacobian
     stop[lin] = _R["error"]

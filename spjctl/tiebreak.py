@@ -1,0 +1,228 @@
+"""The tie break of roll-first mode: which way to turn when the law cannot tell.
+
+At exactly 180 deg about the optical axis the symmetric 4-point error is
+orthogonal to J_sp's roll column a (a.e = 0, SPEC section 2): the law's own
+roll command is round-off and only round-off would move the arm. A tilted
+target at 180 deg is a tie of another kind: the rotation to the goal is pi
+about an axis tilted from the optical axis, so both turns are equally long,
+but a.e is not zero (the image is not symmetric) and the law picks a side from
+the image alone, which may be the side where the roll joint runs out of range
+(measured on the Viper850 under ViSP's simulator limits, +-184 deg: the law's
+side fails for every tilt of +-5 and +-10 deg).
+
+:class:`TieBreak` fires only at such ties:
+
+1. *round-off tie*: |a.e| <= tol |a| |e| (the law's roll command is at
+   round-off level; tol = 1e-12, against 4e-3..2e-2 for every start measured
+   off the tie, including 179.5 deg and the tilted 180 deg starts); for a
+   camera with a noise model (DriverInfo.feature_noise nu: the analytic
+   camera's noise_px, the rendered camera's measured corner error) also
+   |a.e| below 3 standard deviations of the noise along a, 3 |a| nu / sqrt(2k):
+   such a command is noise, no direction (measured: the rendered camera at
+   180 deg otherwise stays 2000 iterations in roll-first mode);
+2. *goal tie*: |delta| within band_deg of 180 deg (both turns equally long to
+   within band) and the law's own direction cannot reach the goal within the
+   roll joint's limits while the other one can.
+
+It then chooses the joint direction: the turn that reaches the goal within
+the joint limits (minus margin_deg), preferring the shorter one; turns of equal
+length within band_deg go the way that ends farther from the roll joint's
+limits, then the configured direction. Where the goal ends in joint space is
+found by damped least-squares inverse kinematics on the arm's model from the
+current q with the roll joint turned that way (the arm's other joints move
+too: with a tilted target the roll joint ends ~2 x tilt away from +-180 deg).
+Without a model (or when IK does not converge) the roll joint alone is
+predicted, q_j + turn / w. Once fired, the choice holds (latched) until the
+law's own command turns the chosen way, so the push crosses the law's own
+equilibrium and does not chatter at the band's edge.
+
+The command when it fires is the floor kappa |e| / |a| on the roll joint
+(laws.spj). Off the ties nothing changes: the law's own command is used, so
+counts with kappa = 0 and with the default are identical there.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from spjctl.config import TieBreakConfig
+from spjctl.geometry import inv_h
+
+Array = np.ndarray
+#: (smallest distance of any joint to its limits, the roll joint's) at the goal, rad; None = unknown.
+Room = tuple[float, float] | None
+
+
+class ArmKinematics(Protocol):
+    """A kinematic model: base-to-end-effector pose and end-effector Jacobian (spjctl.kinematics.DHChain)."""
+
+    def fMe(self, q: Array) -> Array: ...
+
+    def eJe(self, q: Array) -> Array: ...
+
+
+def rotation_vector(R: Array) -> Array:
+    """Axis x angle of a rotation matrix (the log map), robust near 0 and pi."""
+    c = max(-1.0, min(1.0, (float(np.trace(R)) - 1.0) / 2.0))
+    angle = math.acos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-7:
+        return 0.5 * v
+    if math.pi - angle < 1e-4:  # axis from the symmetric part: R = 2nn' - I near pi
+        B = (R + np.eye(3)) / 2.0
+        i = int(np.argmax(np.diag(B)))
+        n = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
+        if n @ v < 0.0:
+            n = -n
+        return angle * n
+    return angle / (2.0 * math.sin(angle)) * v
+
+
+def ik(model: ArmKinematics, q0: Array, fMe_goal: Array, iterations: int = 200, tol: float = 1e-9) -> Array | None:
+    """Joint vector near ``q0`` with fMe(q) = fMe_goal (damped least squares), None if it does not converge."""
+    q = np.array(q0, dtype=np.float64)
+    for _ in range(iterations):
+        M = model.fMe(q)
+        dM = inv_h(M) @ fMe_goal  # goal in the end-effector frame
+        err = np.concatenate([dM[:3, 3], rotation_vector(dM[:3, :3])])
+        if float(np.linalg.norm(err)) < tol:
+            return q
+        J = model.eJe(q)
+        lam2 = 1e-6
+        dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), err)
+        step = float(np.max(np.abs(dq)))
+        if step > 0.2:  # keep each step in the linear range
+            dq *= 0.2 / step
+        q = q + dq
+    return None
+
+
+class TieBreak:
+    """Tie detection and direction choice for one controller (state: the latched direction)."""
+
+    def __init__(
+        self,
+        cfg: TieBreakConfig,
+        joint: int,
+        cdMo: Array,
+        eMc: Array,
+        cVe5: Array,
+        kinematics: ArmKinematics | None = None,
+        q_limits: tuple[Array, Array] | None = None,
+        feature_noise: float | None = None,
+        n_features: int = 8,
+    ) -> None:
+        self.cfg = cfg
+        # A camera with a noise model (RMS |e|_2 of its noise, nu): a.e below 3 standard deviations of
+        # its noise along a, 3 |a| nu / sqrt(2k), is no direction either (the rendered camera at 180 deg).
+        self.noise = 3.0 * feature_noise / math.sqrt(n_features) if feature_noise else 0.0
+        self.joint = joint
+        self.cdMo_inv = inv_h(np.asarray(cdMo, dtype=np.float64))
+        self.eMc = np.asarray(eMc, dtype=np.float64)
+        self.cMe = inv_h(self.eMc)
+        self.cVe5 = np.asarray(cVe5, dtype=np.float64)
+        self.kinematics = kinematics
+        self.q_limits = q_limits
+        self.band = math.radians(cfg.band_deg)
+        self.margin = math.radians(cfg.margin_deg)
+        self.q: Array | None = None  # joint state of the current step (Controller.step)
+        self._sw = 1.0  # sign of the camera roll per roll-joint rate, (cVe eJe)[5, j]
+        self.reset()
+
+    def reset(self) -> None:
+        self.latched: float | None = None  # joint direction while a push is on
+        #: joint direction -> (turn, (any joint's, the roll joint's room at the goal) or None)
+        self.choice: dict[float, tuple[float, Room]] | None = None
+
+    # -- prediction ------------------------------------------------------------------------------
+
+    def _turns(self, delta: float, sw: float) -> dict[float, float]:
+        """Joint direction -> camera turn (rad) to the goal that way (delta grows with the camera's w_z)."""
+        if not math.isfinite(delta):
+            return {sw: math.pi, -sw: math.pi}
+        short_cam = -1.0 if delta > 0.0 else 1.0
+        return {short_cam * sw: abs(delta), -short_cam * sw: 2.0 * math.pi - abs(delta)}
+
+    def _end_margin(self, d: float, turn: float, w: float, cMo: Array | None) -> Room:
+        """(smallest distance of any joint to its limits, the roll joint's), in rad, at the goal's joint
+        vector reached turning the roll joint in direction d (negative = outside); None without limits or q."""
+        if self.q_limits is None or self.q is None:
+            return None
+        lo, hi = self.q_limits
+        q = np.asarray(self.q, dtype=np.float64)
+        seed = q.copy()
+        seed[self.joint] += d * turn / max(abs(w), 1e-9)
+        end = None
+        if self.kinematics is not None and cMo is not None:
+            # The goal pose of the end effector: fMc* = fMc cMo cdMo^-1, fMe* = fMc* cMe.
+            fMe_goal = self.kinematics.fMe(q) @ self.eMc @ cMo @ self.cdMo_inv @ self.cMe
+            end = ik(self.kinematics, seed, fMe_goal)
+        if end is None:  # roll joint alone
+            end = seed
+        with np.errstate(invalid="ignore"):  # continuous joints: inf limits
+            room = np.minimum(end - lo, hi - end)
+        finite = room[np.isfinite(room)]
+        return (float(np.min(finite)) if finite.size else math.inf), float(room[self.joint])
+
+    def _choose(self, delta: float, w: float, cMo: Array | None) -> dict[float, tuple[float, Room]]:
+        sw = 1.0 if w >= 0.0 else -1.0
+        return {d: (turn, self._end_margin(d, turn, w, cMo)) for d, turn in self._turns(delta, sw).items()}
+
+    def feasible(self, d: float) -> bool:
+        assert self.choice is not None
+        m = self.choice[d][1]
+        return m is None or m[0] >= self.margin
+
+    def direction(self) -> float:
+        """The chosen joint direction (see the module docstring)."""
+        assert self.choice is not None
+        (d1, (t1, m1)), (d2, (t2, m2)) = sorted(self.choice.items(), key=lambda kv: kv[1][0])  # shorter first
+        f1, f2 = self.feasible(d1), self.feasible(d2)
+        if f1 != f2:
+            return d1 if f1 else d2
+        if t2 - t1 > self.band:
+            return d1
+        if m1 is not None and m2 is not None and m1[1] != m2[1]:  # farther from the roll joint's limits
+            return d1 if m1[1] > m2[1] else d2
+        return float(self.cfg.direction) * self._sw  # the configured camera roll direction
+
+    # -- the decision ----------------------------------------------------------------------------
+
+    def __call__(self, ae: float, na: float, ne: float, delta: float, cMo: Array | None, eJe: Array) -> float | None:
+        """Joint direction of the floor command, or None: the law's own command stands."""
+        if self.cfg.kappa <= 0.0 or not (na > 0.0 and ne > 0.0):
+            return None
+        if self.cfg.rule == "band":
+            return self._band(ae, na, ne, delta, eJe)
+        roundoff = abs(ae) <= self.cfg.tol * na * ne + self.noise * na
+        law_dir = 0.0 if roundoff else (-1.0 if ae > 0.0 else 1.0)  # q_dot_j = -2 lambda a.e / |a|^2
+        if self.latched is not None:
+            if law_dir == self.latched:  # the law turns the chosen way itself: release
+                self.latched = None
+                return None
+            return self.latched
+        goal_tie = math.isfinite(delta) and math.pi - abs(delta) <= self.band
+        if not (roundoff or goal_tie):
+            return None
+        w = float(self.cVe5 @ eJe[:, self.joint])
+        self._sw = 1.0 if w >= 0.0 else -1.0
+        if self.choice is None:
+            self.choice = self._choose(delta, w, cMo)
+        d = self.direction()
+        if not roundoff and (law_dir == d or self.feasible(law_dir) or not self.feasible(d)):
+            return None  # a definite law direction that can reach the goal (or nothing better): keep it
+        self.latched = d
+        return d
+
+    def _band(self, ae: float, na: float, ne: float, delta: float, eJe: Array) -> float | None:
+        """The rule before issue 13 (tie_break.rule "band"), for the replay of older logs."""
+        if not abs(ae) < self.cfg.kappa * na * ne:
+            return None
+        w = float(self.cVe5 @ eJe[:, self.joint])
+        sw = 1.0 if w >= 0.0 else -1.0
+        if not math.isfinite(delta) or math.pi - abs(delta) <= self.band:
+            return float(self.cfg.direction) * sw
+        return (-1.0 if delta > 0.0 else 1.0) * sw
