@@ -122,8 +122,10 @@ def test_diverged_needs_the_full_factor() -> None:
 
 
 def test_joint_limit_from_the_supervisor_moving_towards_the_limit() -> None:
-    # Joint 6 of the simulator stops at 184 deg; starting at 183.35 deg roll-first mode turns it further.
-    res, sink, _d = run("robot.joint_limits=simulator", "robot.q0=[0, -1.5708, 3.1416, 0, 1.5708, 3.2]")
+    # Joint 6 of the simulator stops at 184 deg; starting at 183.35 deg roll-first mode turns it further
+    # (a 170 deg start: at 180 deg the tie break would take the other turn, which fits).
+    res, sink, _d = run("robot.joint_limits=simulator", "robot.q0=[0, -1.5708, 3.1416, 0, 1.5708, 3.2]",
+                        "scenario.roll_deg=170")
     assert res.reason == "joint_limit"
     assert "would enter the 0 deg margin of its limit (184.0 deg)" in res.detail
     last = sink.records[-1]
