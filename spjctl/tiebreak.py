@@ -36,6 +36,13 @@ predicted, q_j + turn / w. Once fired, the choice holds (latched) until the
 law's own command turns the chosen way, so the push crosses the law's own
 equilibrium and does not chatter at the band's edge.
 
+3. *stall*: the law's roll command is below kappa |a| |e| and shrinking from
+   one step to the next with |delta| still above epsilon (roll-first mode
+   settling into a local minimum instead of handing over: the Gen3 at 140 deg
+   stays in roll-first mode for the whole budget with kappa = 0); the push goes
+   the way the law was turning. Next to a 180 deg tie the ratio grows (the law
+   accelerates away from it), so off the ties this fires only at a stall.
+
 The command when it fires is the floor kappa |e| / |a| on the roll joint
 (laws.spj). Off the ties nothing changes: the law's own command is used, so
 counts with kappa = 0 and with the default are identical there.
@@ -133,6 +140,7 @@ class TieBreak:
         self.reset()
 
     def reset(self) -> None:
+        self.prev_ratio = math.inf  # |a.e| / (|a| |e|) of the previous call while below kappa, else inf
         self.latched: float | None = None  # joint direction while a push is on
         #: joint direction -> (turn, (any joint's, the roll joint's room at the goal) or None)
         self.choice: dict[float, tuple[float, Room]] | None = None
@@ -199,16 +207,26 @@ class TieBreak:
             return self._band(ae, na, ne, delta, eJe)
         roundoff = abs(ae) <= self.cfg.tol * na * ne + self.noise * na
         law_dir = 0.0 if roundoff else (-1.0 if ae > 0.0 else 1.0)  # q_dot_j = -2 lambda a.e / |a|^2
+        ratio = abs(ae) / (na * ne)
+        # A stall: the law's roll command is small (ratio < kappa) and shrinking, i.e. roll-first mode
+        # settles into a local minimum with |delta| still above epsilon (measured on the Gen3 at 140 deg:
+        # with kappa = 0 it never leaves). Next to 180 deg the ratio grows instead (the law accelerates
+        # away from the unstable tie), so this never fires there.
+        stall = ratio < self.prev_ratio < self.cfg.kappa and not roundoff  # two steps below kappa, shrinking
+        self.prev_ratio = ratio if ratio < self.cfg.kappa else math.inf
         if self.latched is not None:
             if law_dir == self.latched:  # the law turns the chosen way itself: release
                 self.latched = None
                 return None
             return self.latched
         goal_tie = math.isfinite(delta) and math.pi - abs(delta) <= self.band
-        if not (roundoff or goal_tie):
-            return None
         w = float(self.cVe5 @ eJe[:, self.joint])
         self._sw = 1.0 if w >= 0.0 else -1.0
+        if stall and not goal_tie:  # push on the way the law was going (it shrinks |delta|)
+            self.latched = law_dir
+            return law_dir
+        if not (roundoff or goal_tie):
+            return None
         if self.choice is None:
             self.choice = self._choose(delta, w, cMo)
         d = self.direction()

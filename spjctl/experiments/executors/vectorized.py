@@ -212,7 +212,9 @@ def _law(G: dict[str, Array], sigma: Array, s: Array, Z: Array, e: Array, err: A
             # Where the tie break can fire (spjctl.tiebreak): a round-off tie, a 180 deg goal tie, or a push on.
             cand = brk & ((np.abs(ae) <= G["tie_tol"][rfm] * na * err[rfm])
                           | (math.pi - np.abs(delta[rfm]) <= G["band"][rfm])
-                          | np.fromiter((G["tie_obj"][i].latched is not None for i in rfm), bool, rfm.size))
+                          | (np.abs(ae) < kap * na * err[rfm])  # a possible stall (its state is in the object)
+                          | np.fromiter((G["tie_obj"][i].latched is not None or G["tie_obj"][i].prev_ratio < math.inf
+                                         for i in rfm), bool, rfm.size))
             brk = np.zeros(rfm.size, bool)
             if cand.any():
                 d = _tie_dirs(G, rfm, cand, ae, na, err[rfm], delta[rfm], cR, ct, eJe, q)
