@@ -63,7 +63,7 @@ STEP_LAWS: list[tuple[str, list[str], int | None]] = [
 
 ROBOTS = (("viper850", "viper850-sim"), ("jaco2", "jaco2-sim"))
 
-SECTIONS = ("steps", "pinv", "loop", "rendered", "episode", "recording", "replay", "batch")
+SECTIONS = ("steps", "pinv", "loop", "rendered", "episode", "recording", "replay", "batch", "engine")
 
 
 # -- timing ------------------------------------------------------------------------------------
@@ -616,6 +616,12 @@ def bench_pinv(repeat: int) -> list[dict[str, Any]]:
 # -- driver ------------------------------------------------------------------------------------
 
 
+def _bench_engine(repeat: int) -> list[dict[str, Any]]:
+    from spjctl.experiments.bench_engine import bench_engine
+
+    return bench_engine(repeat)
+
+
 def run_bench(
     sections: list[str] | None = None,
     repeat: int = 7,
@@ -639,6 +645,7 @@ def run_bench(
         "recording": lambda: bench_recording(repeat),
         "replay": lambda: bench_replay(max(3, repeat // 2)),
         "batch": lambda: bench_batch(batch_episodes, workers),
+        "engine": lambda: _bench_engine(max(3, repeat // 2)),
     }
     t0 = time.perf_counter()
     for s in sections:
@@ -772,4 +779,8 @@ def render(result: dict[str, Any]) -> list[Any]:
         bt.add_row("[dim]sum of the parts (fast step)[/]", f"[dim]{parts:.0f}[/]")
         bt.add_row("[dim]measured iteration[/]", f"[dim]{result['loop']['iteration_us']:.0f}[/]")
         out.append(bt)
+    if "engine" in result:
+        from spjctl.experiments.bench_engine import render_engine
+
+        out.append(render_engine(result["engine"]))
     return out

@@ -360,7 +360,8 @@ def bench(
     json_path: Annotated[Path | None, typer.Option("--json", help="write the results (with machine info) here")] = None,
     repeat: Annotated[int, typer.Option("--repeat", "-r", min=3, help="repeats per measure (median)")] = 7,
     only: Annotated[
-        str | None, typer.Option("--only", help="sections: steps,pinv,loop,rendered,episode,recording,replay,batch")
+        str | None,
+        typer.Option("--only", help="sections: steps,pinv,loop,rendered,episode,recording,replay,batch,engine"),
     ] = None,
     batch_episodes: Annotated[int, typer.Option("--batch-episodes", min=1)] = 16,
     workers: Annotated[int | None, typer.Option("--workers", "-j", help="batch processes (default: all cores)")] = None,
