@@ -170,8 +170,11 @@ def run_experiment(
             if fb not in summ.fallbacks and on_fallback is not None:
                 on_fallback(fb)
             summ.fallbacks[fb] = summ.fallbacks.get(fb, 0) + 1
-        if res.get("note"):
-            summ.notes.append((ep.id, str(res["note"])))
+        from spjctl.experiments.executors.vectorized import equilibrium_note
+
+        note = res.get("note") or equilibrium_note(ep.config)  # the same for every executor
+        if note and len(summ.notes) < 1000:
+            summ.notes.append((ep.id, str(note)))
         if row["reason"] in INFRA_FAILURES:
             summ.failures_total += 1
             if len(summ.failures) < 100:

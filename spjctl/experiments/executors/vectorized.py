@@ -22,8 +22,11 @@ What differs from the single-episode loop, and why it does not change answers:
   :func:`equilibrium_note` names such episodes.
 
 Anything else (camera noise, rendered/real cameras, acceleration limits, dry
-runs, real time, a part Jacobian on several joints, a law without a form here)
-is said by :func:`vector_reason` and runs in the process executor.
+runs, real time, a part Jacobian on several joints, injected errors, a law
+without a form here -- the Table 10 laws -- and MESM with the solvePnP pose) is
+said by :func:`vector_reason` and runs through the single-episode loop, as do
+recorded episodes (``--record``: the loop writes the MCAP; writing logs from
+the arrays after a chunk is not done yet).
 """
 
 from __future__ import annotations
@@ -403,20 +406,24 @@ def _iterate(chain: DHChain, k: int, act: Array, G: dict[str, Array], P: dict[st
     return bool(ended.size)
 
 
-def equilibrium_note(cfg: RunConfig) -> str | None:
+def equilibrium_note(cfg: RunConfig | dict[str, Any]) -> str | None:
     """Why this episode's outcome may be decided by round-off (None for an ordinary start).
 
     A pure rotation of exactly 180 deg is an equilibrium of the full laws (a
     symmetric error, a ~1e-15 command) and of roll-first mode without the tie
     break (a.e = 0 by symmetry, SPEC section 2); the tie break leaves it
-    deterministically.
+    deterministically. Takes a RunConfig or its dict (any executor's episode).
     """
-    sc, c = cfg.scenario, cfg.controller
-    exact = abs(sc.roll_deg) % 360.0 == 180.0 and sc.tilt_deg == 0.0 and tuple(sc.translation) == (0.0, 0.0, 0.0)
-    if not exact:
+    d = cfg if isinstance(cfg, dict) else cfg.model_dump(mode="json")
+    sc, c = d.get("scenario", {}), d.get("controller", {})
+    roll, tilt = sc.get("roll_deg", 180.0), sc.get("tilt_deg", 0.0)
+    tr = tuple(sc.get("translation", (0.0, 0.0, 0.0)))
+    if not (abs(roll) % 360.0 == 180.0 and tilt == 0.0 and tr == (0.0, 0.0, 0.0)):
         return None
-    if c.law in ("spjasm", "spjesm") and c.tie_break.kappa > 0.0:
+    if c.get("law", "spjasm") in ("spjasm", "spjesm") and c.get("tie_break", {}).get("kappa", 0.05) > 0.0:
         return None
+    if c.get("law", "spjasm") not in LAW_CODES:
+        return None  # the Table 10 laws have their own features: not this equilibrium
     return "exact 180 deg start: an equilibrium of this law, left only through round-off"
 
 
