@@ -70,3 +70,12 @@ def test_table10_sweep_file_builds_every_law() -> None:
     assert "990 episodes: 11 laws" in out
     for name in ("jpc_current", "jpc_desired", "esm", "mesm", "spjesm", "spjasm", *sorted(CLASSIC_LAWS)):
         assert name in out
+
+
+def test_table10_laws_are_sweep_presets() -> None:
+    from cli_helpers import spjctl
+
+    names = ",".join(sorted(CLASSIC_LAWS))
+    r = spjctl("sweep", "--x", "scenario.roll_deg=0,180", "--y", "scenario.tilt_deg=0", "--laws", names, "--dry-run")
+    assert r.returncode == 0, r.stderr
+    assert "10 episodes: 5 laws" in " ".join(r.stdout.split())

@@ -63,6 +63,11 @@ LAW_PRESETS: dict[str, dict[str, Any]] = {
     "mjp": {"controller.law": "mjp", "controller.gain.kind": "constant", "controller.gain.lam": 0.5},
     "jpc_current": {"controller.law": "jpc_current", "controller.gain.kind": "constant", "controller.gain.lam": 0.5},
     "jpc_desired": {"controller.law": "jpc_desired", "controller.gain.kind": "constant", "controller.gain.lam": 0.5},
+    # The Table 10 laws (spjctl.laws_classic), with ESM's Table 1 gain as in configs/experiments/table10.yaml.
+    **{
+        name: {"controller.law": name, "controller.gain.kind": "constant", "controller.gain.lam": 0.5}
+        for name in ("pbvs", "ibvs_2half", "ibvs_partitioned", "ibvs_cylindrical", "hybrid_switched")
+    },
 }
 
 
