@@ -17,17 +17,14 @@ Sections (others add theirs below, under their own headers):
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import orjson
 import pytest
-from hostile_cases import CONFIG_FILES, CONFIG_VALUES
+from hostile_cases import CONFIG_FILES, CONFIG_VALUES, FEEDBACK_FAULTS, MALFORMED_LOGS, _config, _rewrite, _set
 from kortex_helpers import assert_stopped_once, fake_cfg, run_fake, wire_deg
 from typer.testing import CliRunner
 
@@ -133,91 +130,6 @@ def _after_stop(fake: Any) -> list[dict[str, Any]]:
     recs = [r for r in fake.record if r["ok"] and r["method"] in ("Stop", "SendJointSpeedsCommand")]
     first = next((i for i, r in enumerate(recs) if r["method"] == "Stop"), len(recs))
     return recs[first + 1:]
-
-
-def _jump(deg: float, joint: int = 2) -> Callable[[Any], None]:
-    def fault(drv: Any) -> None:
-        fake = drv.fake
-        with fake._lock:  # the arm's own state, as if the encoder (or its decoding) jumped
-            fake._advance()
-            fake.q[joint] += deg
-    return fault
-
-
-def _feedback(value: float, joint: int = 3) -> Callable[[Any], None]:
-    def fault(drv: Any) -> None:
-        inner = drv.arm.positions_deg
-
-        def positions_deg() -> np.ndarray:
-            p = inner()
-            p[joint] = value  # what RefreshFeedback().actuators[joint].position said
-            return p
-
-        drv.arm.positions_deg = positions_deg
-    return fault
-
-
-def _observation(edit: Callable[[Observation], Observation]) -> Callable[[Any], None]:
-    def fault(drv: Any) -> None:
-        inner = drv.read
-        drv.read = lambda: edit(inner())
-    return fault
-
-
-def _corners(n: int) -> Callable[[Observation], Observation]:
-    def edit(o: Observation) -> Observation:
-        s = np.vstack([o.s, o.s[:1] + 0.01])[:n] if n > len(o.s) else o.s[:n]
-        z = np.concatenate([o.Z, o.Z[:1]])[:n] if n > len(o.Z) else o.Z[:n]
-        return dataclasses.replace(o, s=s, Z=z)
-    return edit
-
-
-def _nan_corner(o: Observation) -> Observation:
-    s = o.s.copy()
-    s[2, 0] = np.nan
-    return dataclasses.replace(o, s=s)
-
-
-def _inf_depth(o: Observation) -> Observation:
-    z = o.Z.copy()
-    z[1] = np.inf
-    return dataclasses.replace(o, Z=z)
-
-
-def _nan_q_lost_tag(o: Observation) -> Observation:
-    q = o.q.copy()
-    q[0] = np.nan
-    return dataclasses.replace(o, q=q, valid=False, reason="tag_not_found")
-
-
-def _short_q(o: Observation) -> Observation:
-    return dataclasses.replace(o, q=o.q[:5])
-
-
-def _nan_time_and_jump(o: Observation) -> Observation:
-    q = o.q.copy()
-    q[4] += math.radians(30.0)
-    return dataclasses.replace(o, q=q, t=float("nan"))
-
-
-FEEDBACK_FAULTS: list[tuple[str, Callable[[Any], None], str]] = [
-    ("jump_30deg_one_period", _jump(30.0), "feedback_jump"),
-    ("jump_minus_45deg_joint_1", _jump(-45.0, 0), "feedback_jump"),
-    ("jump_179deg_across_the_wrap", _jump(179.0, 6), "feedback_jump"),
-    ("jump_10deg_wrist", _jump(10.0, 5), "feedback_jump"),
-    ("position_nan", _feedback(float("nan")), "feedback_nan"),
-    ("position_inf", _feedback(float("inf")), "feedback_nan"),
-    ("position_minus_inf", _feedback(float("-inf"), 0), "feedback_nan"),
-    ("position_1e30", _feedback(1e30), "feedback_jump"),
-    ("three_of_four_corners", _observation(_corners(3)), "partial_detection"),
-    ("two_of_four_corners", _observation(_corners(2)), "partial_detection"),
-    ("five_corners", _observation(_corners(5)), "partial_detection"),
-    ("nan_corner", _observation(_nan_corner), "nan"),
-    ("inf_depth", _observation(_inf_depth), "nan"),
-    ("nan_joint_while_the_tag_is_lost", _observation(_nan_q_lost_tag), "feedback_nan"),
-    ("five_joints_of_seven", _observation(_short_q), "feedback_nan"),
-    ("jump_with_nan_timestamp", _observation(_nan_time_and_jump), "feedback_jump"),
-]
 
 
 @pytest.mark.parametrize(("case", "fault", "reason"), FEEDBACK_FAULTS, ids=[c[0] for c in FEEDBACK_FAULTS])
@@ -330,135 +242,12 @@ def test_no_command_after_a_safety_stop_in_the_limits(tmp_path: Path) -> None:
 
 
 # == 3. the CLI edge: logs that lie, paths that are wrong, drivers that refuse =====================
-def _rewrite(src: Path, dst: Path, msg: Callable[[str, dict], Any] | None = None,
-             meta: Callable[[str, dict], dict | None] | None = None) -> Path:
-    """Copy an MCAP log with the official ``mcap`` library, editing JSON messages or metadata."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
-    with open(src, "rb") as f, open(dst, "wb") as g:
-        rd = make_reader(f)
-        w = Writer(g)
-        w.start()
-        schemas: dict[int, int] = {}
-        chans: dict[int, int] = {}
-        for m in rd.iter_metadata():
-            data = dict(m.metadata) if meta is None else meta(m.name, dict(m.metadata))
-            if data is not None:
-                w.add_metadata(m.name, data)
-        for schema, channel, message in rd.iter_messages():
-            if schema is not None and schema.id not in schemas:
-                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
-            if channel.id not in chans:
-                chans[channel.id] = w.register_channel(
-                    channel.topic, channel.message_encoding, schemas.get(channel.schema_id, 0)
-                )
-            payload = message.data
-            if msg is not None:
-                new = msg(channel.topic, orjson.loads(payload))
-                if new is _DROP:
-                    continue
-                payload = orjson.dumps(new, option=orjson.OPT_SERIALIZE_NUMPY) if not isinstance(new, bytes) else new
-            w.add_message(chans[channel.id], message.log_time, payload, message.publish_time, message.sequence)
-        w.finish()
-    return dst
-
-
-_DROP = object()
-
-
 @pytest.fixture(scope="module")
 def good_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     p = tmp_path_factory.mktemp("logs") / "good.mcap"
     rc, _, err = invoke("run", "--set", "loop.max_iterations=30", "--log", str(p), "-q")
     assert rc == 1 and "run failed: budget" in err  # 30 iterations: not converged, a complete log
     return p
-
-
-def _end(edit: Callable[[dict], Any]) -> Callable[[str, dict], Any]:
-    def f(topic: str, m: dict) -> Any:
-        if topic == "/spjctl/events" and m.get("kind") == "end":
-            return edit(m)
-        return m
-    return f
-
-
-def _obs(edit: Callable[[dict], Any], k: int = 3) -> Callable[[str, dict], Any]:
-    def f(topic: str, m: dict) -> Any:
-        if topic == "/spjctl/observation" and m.get("k") == k:
-            return edit(m)
-        return m
-    return f
-
-
-def _cmd(edit: Callable[[dict], Any], k: int = 3) -> Callable[[str, dict], Any]:
-    def f(topic: str, m: dict) -> Any:
-        if topic == "/spjctl/command" and m.get("k") == k:
-            return edit(m)
-        return m
-    return f
-
-
-def _set(d: dict, path: str, value: Any) -> dict:
-    node = d
-    keys = path.split(".")
-    for key in keys[:-1]:
-        node = node[key]
-    if value is _DROP:
-        node.pop(keys[-1], None)
-    else:
-        node[keys[-1]] = value
-    return d
-
-
-def _meta(name: str, key: str, value: Any) -> Callable[[str, dict], dict | None]:
-    def f(n: str, m: dict) -> dict | None:
-        if n != name:
-            return m
-        if value is _DROP:
-            m.pop(key, None)
-        else:
-            m[key] = value
-        return m
-    return f
-
-
-def _config(edit: Callable[[dict], Any]) -> Callable[[str, dict], dict | None]:
-    def f(n: str, m: dict) -> dict | None:
-        if n == "spjctl":
-            m["config"] = orjson.dumps(edit(orjson.loads(m["config"]))).decode()
-        return m
-    return f
-
-
-# (id, message edit, metadata edit, command, expected exit code, fragment of the one line)
-MALFORMED_LOGS: list[tuple[str, Any, Any, str, int, str]] = [
-    ("end_metrics_missing", _end(lambda m: _set(m, "data.metrics", _DROP)), None, "info", 2, "end event"),
-    ("end_metrics_string", _end(lambda m: _set(m, "data.metrics", "lots")), None, "info", 2, "end event"),
-    ("end_iterations_string", _end(lambda m: _set(m, "data.metrics.max_qdot_cmd", "fast")), None, "info", 2,
-     "end event"),
-    ("end_data_list", _end(lambda m: _set(m, "data", [1, 2])), None, "info", 2, "end event"),
-    ("end_reason_missing", _end(lambda m: _set(m, "data.reason", _DROP)), None, "info", 2, "end event"),
-    ("obs_q_string", _obs(lambda m: _set(m, "q", "not joints")), None, "replay", 2, "/spjctl/observation message"),
-    ("obs_q_short", _obs(lambda m: _set(m, "q", [0.0, 1.0])), None, "replay", 2, "/spjctl/observation message"),
-    ("obs_s_three_points", _obs(lambda m: _set(m, "s", m["s"][:6])), None, "replay", 2,
-     "/spjctl/observation message"),
-    ("obs_eJe_wrong_size", _obs(lambda m: _set(m, "eJe", [1.0, 2.0, 3.0])), None, "replay", 2,
-     "/spjctl/observation message"),
-    ("obs_k_list", _obs(lambda m: _set(m, "k", [3])), None, "replay", 2, "/spjctl/observation message"),
-    ("obs_Z_missing", _obs(lambda m: _set(m, "Z", _DROP)), None, "replay", 2, "/spjctl/observation message"),
-    ("cmd_k_missing", _cmd(lambda m: _set(m, "k", _DROP)), None, "replay", 2, "/spjctl/command"),
-    ("cmd_qdot_string", _cmd(lambda m: _set(m, "qdot_cmd", "x")), None, "replay", 2, "/spjctl/observation message"),
-    ("meta_eMc_short", None, _meta("driver_info", "eMc", "[1, 2, 3]"), "replay", 2, "metadata driver_info"),
-    ("meta_eMc_not_json", None, _meta("driver_info", "eMc", "{{{"), "replay", 2, "metadata driver_info"),
-    ("meta_n_joints_word", None, _meta("driver_info", "n_joints", "six"), "replay", 2, "metadata driver_info"),
-    ("meta_roll_joint_missing", None, _meta("driver_info", "roll_joint", _DROP), "replay", 2,
-     "metadata driver_info"),
-    ("meta_config_not_json", None, _meta("spjctl", "config", "{not json"), "replay", 2, "spjctl.config"),
-    ("meta_config_list", None, _meta("spjctl", "config", "[1, 2]"), "replay", 2, "spjctl.config"),
-    ("meta_config_bad_value", None, _config(lambda c: _set(c, "loop.dt", -1)), "replay", 2, "loop.dt"),
-    ("meta_config_unknown_field", None, _config(lambda c: _set(c, "loop.dtt", 1)), "replay", 2, "loop.dtt"),
-]
 
 
 @pytest.mark.parametrize(("case", "msg", "meta", "command", "code", "fragment"), MALFORMED_LOGS,
