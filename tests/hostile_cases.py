@@ -162,6 +162,8 @@ CONFIG_FILES: list[tuple[str, bytes, list[str], int, list[str]]] = [
     ("numeric_key", b"1: 2\n", [], 2, ["c.yaml"]),
     ("python_tag", b"loop: !!python/object/apply:os.system ['true']\n", [], 2, ["c.yaml", "YAML"]),
     ("alias_bomb", ALIAS_BOMB.encode(), [], 2, ["c.yaml", "aliases"]),
+    # the same with the whole expansion as the first invalid value (before: 60 s and 2.5 GB, capped)
+    ("alias_bomb_first_error", ALIAS_BOMB.replace("q0: *i", "q0: [*i]").encode(), [], 2, ["c.yaml", "aliases"]),
     ("recursive_alias", b"robot:\n  q0: &x [1, *x]\n", [], 2, ["c.yaml", "itself"]),
     ("deep_nesting", b"a: " + b"[" * 5000 + b"]" * 5000 + b"\n", [], 2, ["c.yaml"]),
     ("huge_int_literal", b"seed: " + b"9" * 5000 + b"\n", [], 2, ["c.yaml"]),
