@@ -63,17 +63,45 @@ class Intrinsics:
 PNP_METHODS = {"ippe": cv2.SOLVEPNP_IPPE, "sqpnp": cv2.SOLVEPNP_SQPNP}
 
 
-def solve_pnp(
-    points_o: Array, uv: Array, K: Array, dist: Array | None = None, method: Literal["ippe", "sqpnp"] = "ippe"
-) -> Array | None:
-    """Pose cMo of a planar target from its image points, None if it fails.
+#: A pose whose reprojection misses a point by more than this (px) is wrong, not noisy (default).
+PNP_MAX_REPROJ_PX = 2.0
 
-    ``method`` is tried first, the other solver if it fails. IPPE (the
-    analytic camera's: exact on exact points, 2x cheaper than SQPnP) returns
-    NaN for rotations within ~1e-7 rad of 180 deg (its rotation-vector
-    conversion is singular there, measured), exactly where spjctl starts;
-    SQPnP takes over then. Detected corners (:mod:`drivers.apriltag`) use
-    SQPnP first: IPPE is unstable near fronto-parallel views of noisy corners.
+
+def reprojection_error(points_o: Array, uv: Array, K: Array, cMo: Array, dist: Array | None = None) -> float:
+    """Largest distance (px) between the image points and the model points projected with cMo."""
+    R, t = cMo[:3, :3], cMo[:3, 3]
+    if dist is not None and np.any(np.asarray(dist)):
+        proj, _ = cv2.projectPoints(points_o, cv2.Rodrigues(R)[0], t, K, dist)
+        d = proj.reshape(-1, 2) - uv
+        return float(np.sqrt(np.max(np.sum(d * d, axis=1))))
+    X = points_o @ R.T + t
+    z = X[:, 2]
+    if not np.all(z > 0.0):
+        return math.inf  # a pose that puts a point behind the camera explains no image
+    du = K[0, 0] * X[:, 0] / z + K[0, 1] * X[:, 1] / z + K[0, 2] - uv[:, 0]
+    dv = K[1, 1] * X[:, 1] / z + K[1, 2] - uv[:, 1]
+    return float(np.sqrt(np.max(du * du + dv * dv)))
+
+
+def solve_pnp(
+    points_o: Array,
+    uv: Array,
+    K: Array,
+    dist: Array | None = None,
+    method: Literal["ippe", "sqpnp"] = "ippe",
+    max_reproj_px: float = PNP_MAX_REPROJ_PX,
+) -> Array | None:
+    """Pose cMo of a planar target from its image points, None if no solver explains them.
+
+    ``method`` is tried first, the other solver if it fails, and a pose counts
+    only if it reprojects every point within ``max_reproj_px``: a finite but
+    wrong pose is not silently used. Measured at the 180 deg start (exact
+    points, 868 px): OpenCV 4.8.0 and 4.14.0's IPPE return roll 122.4 deg
+    (reprojection 51 px), at 180 - 1e-7 deg 90.4 deg (78 px), with a 5 deg tilt
+    163.4 deg (13 px); SQPnP is right in all three (< 1e-7 px), and OpenCV
+    5.1's IPPE is right too. Older IPPE also returned NaN within ~1e-7 rad of
+    180 deg. Detected corners (:mod:`drivers.apriltag`) use SQPnP first: IPPE
+    is unstable near fronto-parallel views of noisy corners.
     """
     obj = np.asarray(points_o, dtype=np.float64)
     img = np.asarray(uv, dtype=np.float64)
@@ -88,7 +116,9 @@ def solve_pnp(
         # One scalar test instead of two np.all(np.isfinite) (~10 us on the hot path).
         if ok and math.isfinite(float(rvec.sum() + tvec.sum())):
             R, _ = cv2.Rodrigues(rvec)
-            return homogeneous(R, tvec.reshape(3))
+            cMo = homogeneous(R, tvec.reshape(3))
+            if reprojection_error(obj, img, K, cMo, dist) <= max_reproj_px:
+                return cMo
     return None
 
 
@@ -112,6 +142,8 @@ class AnalyticCamera:
         self.noise_px = noise_px
         self.pose_source = pose_source
         self.enforce_fov = fov == "enforce"
+        # A right pose of noisy points reprojects within a few sigma; a wrong one misses by tens of px.
+        self.max_reproj_px = max(PNP_MAX_REPROJ_PX, 6.0 * noise_px)
         self.rng = np.random.default_rng(seed)
 
     def in_image(self, s: Array) -> bool:
@@ -134,7 +166,9 @@ class AnalyticCamera:
             s = self.believed.to_normalized(uv)
             if self.enforce_fov and not self.uv_in_image(uv):
                 return CameraReading(s, Z, None, False, "out_of_fov")
-            cMo = cMo_true if self.pose_source == "truth" else solve_pnp(self.points_o, uv, self.believed.K)
+            cMo = cMo_true
+            if self.pose_source != "truth":
+                cMo = solve_pnp(self.points_o, uv, self.believed.K, None, "ippe", self.max_reproj_px)
             if cMo is None:
                 return CameraReading(s, Z, None, False, "pose_failed")
             return CameraReading(s, Z, cMo)
@@ -148,7 +182,7 @@ class AnalyticCamera:
         if self.pose_source == "truth":
             cMo = cMo_true
         else:
-            cMo = solve_pnp(self.points_o, self.intr.to_pixels(s), self.intr.K)
+            cMo = solve_pnp(self.points_o, self.intr.to_pixels(s), self.intr.K, None, "ippe", self.max_reproj_px)
             if cMo is None:
                 return CameraReading(s, Z, None, False, "pose_failed")
         # Depths are the true ones, as in ViSP's simulated features; the pose
