@@ -266,3 +266,153 @@ def test_mode_switch_events_and_progress_callback() -> None:
     assert switches == [{"k": 0, "from": 0, "to": 2}, {"k": k_full, "from": 2, "to": 1}]
     # one callback per command sent, with that step's |e|_2
     assert seen == [(r.k, r.out.err_norm) for r in sink.records[:-1]]
+
+
+# -- settled (a noisy camera), taught s*, and the rest of the outcomes -----------------------------------
+def test_settle_threshold_is_the_factor_times_the_noise_floor() -> None:
+    from spjctl.loop import settle_threshold
+
+    cfg = load_config(None, ["loop.settle_factor=2.5"])
+    assert settle_threshold(cfg, 1e-3) == 2.5e-3
+    assert settle_threshold(cfg, 0.4) == pytest.approx(1.0)
+    for none in (None, 0.0, -1e-3, math.nan):
+        assert settle_threshold(cfg, none) is None
+
+
+def test_settled_at_the_first_run_of_settle_iterations_below_the_floor() -> None:
+    from spjctl.loop import settle_threshold
+
+    sets = ("camera.noise_px=1.0", "scenario.roll_deg=30", "loop.settle_iterations=10", "loop.max_iterations=600")
+    res, sink, d = run(*sets)
+    assert res.reason == "settled" and res.succeeded and not res.converged
+    settle = settle_threshold(load_config(None, list(sets)), d.info.feature_noise)
+    assert settle is not None and settle > 1e-5
+    err = sink.err
+    below = [e < settle for e in err]
+    # the first index where 10 consecutive steps are below the floor is the last step
+    first = next(i for i in range(9, len(below)) if all(below[i - 9 : i + 1]))
+    assert first == len(err) - 1
+    k_start = sink.records[first - 9].k
+    assert res.detail == f"|e|_2 < {settle:.3g} for 10 iterations (since k = {k_start})"
+    assert not sink.records[-1].applied.any() and len(d.sent) == len(sink.records) - 1
+    # earlier steps below the floor whose streaks broke: each broken streak counted from zero again
+    assert sum(below[: first - 9]) >= 3 and not below[first - 10]
+    # the final pose error is the true pose's (cMo_true), not the noisy estimate's
+    last = sink.records[-1].obs
+    cdMo = np.eye(4)
+    cdMo[2, 3] = 1.0
+    assert res.metrics.final_translation_mm == pytest.approx(
+        float(np.linalg.norm(last.cMo_true[:3, 3] - cdMo[:3, 3]) * 1e3), rel=1e-12)
+
+
+def test_a_noise_free_camera_never_settles() -> None:
+    res, _, d = run("scenario.roll_deg=30", "loop.settle_iterations=1", "loop.threshold=1e-3")
+    assert d.info.feature_noise is None or d.info.feature_noise == 0.0
+    assert res.reason == "converged"
+
+
+def test_a_taught_desired_feature_set_is_the_one_servoed_to() -> None:
+    from spjctl.loop import build_controller
+    from spjctl.target import Target
+
+    cfg = load_config(None, [])
+    d = make_driver(cfg)
+    try:
+        target = Target(cfg)
+        taught = target.s_star * 1.01
+        d.info = dataclasses.replace(d.info, s_star=taught)
+        np.testing.assert_array_equal(build_controller(cfg, d, target).s_star, taught)
+        d.info = dataclasses.replace(d.info, s_star=None)
+        np.testing.assert_array_equal(build_controller(cfg, d, target).s_star, target.s_star)
+    finally:
+        d.close()
+
+
+def test_a_dropout_from_the_very_first_frame_is_counted_from_zero() -> None:
+    res, sink, _ = run("camera.hold_frames=5", "scenario.roll_deg=60", "loop.threshold=1e-3",
+                       fault=drop(set(range(5))))
+    assert res.reason == "converged", res.detail
+    assert [r.k for r in sink.records if r.out is None] == [0, 1, 2, 3, 4]
+
+
+def test_lost_target_without_a_reason_from_the_camera() -> None:
+    def unnamed(k: int, o: Observation) -> Observation:
+        return dataclasses.replace(o, valid=False, reason="") if k >= 2 else o
+
+    res, _, _ = run("camera.hold_frames=1", fault=unnamed)
+    assert (res.reason, res.detail) == ("lost_target", "invalid features for 2 frames")
+
+
+def test_the_loop_saturates_before_the_supervisor_when_asked() -> None:
+    # Saturation on (the default): the loop scales the command, the supervisor has nothing left to scale.
+    res, sink, _ = run("loop.max_iterations=20")
+    ss = sink.kinds("safety_stop")[0]
+    assert res.metrics.max_qdot_cmd > 0.7 and res.metrics.max_qdot_applied == pytest.approx(0.7)
+    assert ss["speed_scaled"] == 0
+    # Off, in a simulator (ESM studies): the command goes out as computed.
+    res, sink, d = run("robot.saturate=false", "loop.max_iterations=5")
+    assert max(float(np.max(np.abs(q))) for q in d.sent) > 0.7
+    assert all(np.array_equal(r.applied, r.out.qdot) for r in sink.records)
+
+
+@pytest.mark.parametrize("side", ["q_min", "q_max"])
+def test_a_joint_exactly_on_its_limit_and_still_is_not_a_limit_stop(side: str) -> None:
+    # Roll-first mode moves only joint 6: joint 1 reported exactly on its limit stays there.
+    def on_limit(k: int, o: Observation) -> Observation:
+        q = o.q.copy()
+        q[0] = math.radians(-50.0 if side == "q_min" else 50.0)
+        return dataclasses.replace(o, q=q)
+
+    res, sink, d = run("robot.joint_limits=simulator", "loop.max_iterations=4", fault=on_limit)
+    assert res.reason == "budget" and all(r.out.sigma == 2 for r in sink.records) and len(d.sent) == 4
+
+
+def test_moving_away_from_a_limit_is_not_a_limit_stop() -> None:
+    # Joint 6 reported 0.01 deg inside -184 deg while roll-first mode turns it positive (away).
+    def near(k: int, o: Observation) -> Observation:
+        q = o.q.copy()
+        q[5] += math.radians(-184.0 + 0.01)
+        return dataclasses.replace(o, q=q)
+
+    res, sink, d = run("robot.joint_limits=simulator", "loop.max_iterations=4", fault=near)
+    assert sink.records[0].out.qdot[5] > 0
+    assert res.reason == "budget" and len(d.sent) == 4
+
+
+def test_a_log_that_cannot_be_written_ends_the_run() -> None:
+    from spjctl.sink import RecordError
+
+    class Failing(Recorded):
+        def iteration(self, rec: IterationRecord) -> None:
+            super().iteration(rec)
+            if rec.k == 3:
+                raise RecordError("/x/run.mcap: disk full")
+
+    cfg = load_config(None, [])
+    d = Faulty(make_driver(cfg), lambda k, o: o)
+    sink = Failing()
+    try:
+        res = run_loop(cfg, d, sink)  # type: ignore[arg-type]
+    finally:
+        d.close()
+    assert (res.reason, res.detail) == ("record_failed", "/x/run.mcap: disk full")
+    assert d.stops == 1 and len(d.sent) == 3
+    end = sink.kinds("end")[0]
+    assert end["reason"] == "record_failed" and end["metrics"] == res.metrics.to_dict()
+
+
+@pytest.mark.parametrize(("message", "detail"), [("", "SIGINT (KeyboardInterrupt)"), ("SIGTERM", "SIGTERM")])
+def test_interrupted_names_the_signal(message: str, detail: str) -> None:
+    def interrupt(k: int, o: Observation) -> Observation:
+        if k == 2:
+            raise KeyboardInterrupt(message) if message else KeyboardInterrupt
+        return o
+
+    cfg = load_config(None, [])
+    d = Faulty(make_driver(cfg), interrupt)
+    sink = Recorded()
+    with pytest.raises(KeyboardInterrupt):
+        run_loop(cfg, d, sink)  # type: ignore[arg-type]
+    d.close()
+    end = sink.kinds("end")[0]
+    assert (end["reason"], end["detail"]) == ("interrupted", detail) and d.stops == 1

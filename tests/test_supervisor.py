@@ -234,6 +234,19 @@ def test_stop_that_fails_is_recorded_as_not_delivered() -> None:
     assert g.stop_sent
 
 
+def test_nothing_is_sent_after_the_stop_even_past_the_deadline() -> None:
+    clock = SimClock()
+    g, arm, _ = make(clock=clock)
+    g.send(np.array([0.1, 0.0, 0.0]))
+    g.stop("converged", "done")
+    clock.sleep(10 * g.deadline)  # the arm is stopped: no command is in effect, nothing ages
+    g.begin(5)
+    with pytest.raises(SafetyStop) as e:
+        g.send(np.zeros(3))
+    assert (e.value.reason, e.value.detail) == ("deadline", "the arm was already stopped")
+    assert arm.calls() == ["write", "stop"]
+
+
 def test_nothing_is_sent_after_the_stop() -> None:
     g, arm, sink = make()
     g.send(np.array([0.1, 0.0, 0.0]))
@@ -380,3 +393,174 @@ def test_accel_limit_one_value_for_every_joint() -> None:
     g, _, _ = make("safety.accel_limit=2")
     assert g.amax is not None and g.amax.dtype == np.float64
     np.testing.assert_array_equal(g.amax, [2.0, 2.0, 2.0])
+
+
+# -- feedback plausibility (hand-derived bounds) -------------------------------------------------------
+# bound per joint = feedback_speed_factor (3) x v_ref x span + 0.5 deg, v_ref = the larger of the
+# joint's speed limit (1.0, 0.5, 2.0 rad/s) and the commands in effect; span = time between the
+# readings, never less than dt.
+TOL = math.radians(0.5)
+
+
+def reading(t: float, q: list[float], **kw: Any) -> Observation:
+    return Observation(t, np.array(q, dtype=np.float64), np.zeros((4, 2)), np.ones(4), None, **kw)
+
+
+@pytest.mark.parametrize("q", [[0.0, np.nan, 0.0], [0.0, 0.0, np.inf], [0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+def test_feedback_that_is_not_one_finite_value_per_joint(q: list[float]) -> None:
+    g, _, _ = make()
+    with pytest.raises(SafetyStop) as e:
+        g.check_feedback(reading(0.0, q), 4)
+    assert e.value.reason == "feedback_nan" and "(expected 3 finite values)" in e.value.detail
+
+
+def test_feedback_jump_bound_over_the_time_between_readings() -> None:
+    g, _, _ = make()
+    g.check_feedback(reading(0.0, [5.0, 5.0, 5.0]), 4)  # the first reading has nothing to jump from
+    bound = 3.0 * 0.5 * 0.1 + TOL  # joint 2, 100 ms later
+    g.check_feedback(reading(0.1, [5.0, 5.0 + bound * (1 - 1e-9), 5.0]), 4)
+    g2, _, _ = make()
+    g2.check_feedback(reading(1.0, [0.0, 0.0, 0.0]), 4)
+    with pytest.raises(SafetyStop) as e:  # 1.0 -> 1.1 s: the same 100 ms span
+        g2.check_feedback(reading(1.1, [0.0, -bound * (1 + 1e-6), 0.0]), 4)
+    assert e.value.reason == "feedback_jump"
+    assert e.value.detail.startswith("joint 2 moved ") and " in 100 ms " in e.value.detail
+    assert "plausible at most 3 x 0.5 rad/s + 0.5 deg" in e.value.detail
+    g3, _, _ = make()  # exactly on the bound (the same float operations): still plausible
+    g3.check_feedback(reading(0.0, [0.0, 0.0, 0.0]), 4)
+    g3.check_feedback(reading(0.1, [0.0, 3.0 * 0.5 * 0.1 + math.radians(0.5), 0.0]), 4)
+
+
+@pytest.mark.parametrize("t2", [0.005, math.nan, None], ids=["closer-than-dt", "nan-time", "no-time"])
+def test_feedback_span_is_at_least_dt(t2: float) -> None:
+    g, _, _ = make()
+    g.check_feedback(reading(0.0, [0.0, 0.0, 0.0]), 4)
+    at_dt = 3.0 * 1.0 * DT + TOL  # joint 1 over one dt, whatever the readings' times say
+    g.check_feedback(reading(t2, [at_dt * (1 - 1e-9), 0.0, 0.0]), 4)
+    g.check_feedback(reading(t2, [at_dt * (1 - 1e-9), 0.0, 0.0]), 4)  # no motion at all: fine
+    with pytest.raises(SafetyStop) as e:
+        g.check_feedback(reading(t2, [2 * at_dt, 0.0, 0.0]), 4)
+    assert e.value.reason == "feedback_jump" and " in 20 ms " in e.value.detail
+
+
+def test_feedback_bound_follows_the_commands_in_effect() -> None:
+    g, _, _ = make("robot.saturate=false", simulated=True)  # a command above the limit goes out
+    g.check_feedback(reading(0.0, [0.0, 0.0, 0.0]), 4)
+    g.send(np.array([0.0, 0.0, 4.0]))  # joint 3: 4 rad/s, twice its 2 rad/s limit
+    step = 3.0 * 4.0 * 0.1 + TOL
+    g.check_feedback(reading(0.1, [0.0, 0.0, step * (1 - 1e-9)]), 4)
+    g.send(np.zeros(3))  # the arm is told to stop: it decelerates, the previous command still counts
+    g.check_feedback(reading(0.2, [0.0, 0.0, 2 * step * (1 - 1e-9)]), 4)
+    g.send(np.zeros(3))
+    with pytest.raises(SafetyStop) as e:  # two readings after the command, only the limit counts
+        g.check_feedback(reading(0.3, [0.0, 0.0, 2 * step * (1 - 1e-9) + step * (1 - 1e-9)]), 4)
+    assert e.value.reason == "feedback_jump" and "joint 3" in e.value.detail
+
+
+def test_feedback_jump_names_the_worst_joint() -> None:
+    g, _, _ = make()
+    g.check_feedback(reading(0.0, [0.0, 0.0, 0.0]), 4)
+    # joint 1 is 2x its bound, joint 3 is 3x its bound (bounds 3 x 1.0 x dt + tol and 3 x 2.0 x dt + tol)
+    b1, b3 = 3.0 * 1.0 * DT + TOL, 3.0 * 2.0 * DT + TOL
+    with pytest.raises(SafetyStop) as e:
+        g.check_feedback(reading(DT, [2 * b1, 0.0, 3 * b3]), 4)
+    assert e.value.detail.startswith("joint 3 moved")
+
+
+@pytest.mark.parametrize(
+    ("s", "Z", "got"),
+    [((3, 2), (4,), 3), ((4, 2), (3,), 4), ((6,), (4,), 6), ((5, 2), None, 5)],
+)
+def test_a_valid_measurement_must_have_every_point(s: tuple[int, ...], Z: tuple[int, ...] | None, got: int) -> None:
+    g, _, _ = make()
+    o = Observation(0.0, np.zeros(3), np.zeros(s), None if Z is None else np.ones(Z), None)
+    with pytest.raises(SafetyStop) as e:
+        g.check_feedback(o, 4)
+    assert e.value.reason == "partial_detection"
+    assert e.value.detail == f"the camera reported {got} of the target's 4 points as a valid measurement"
+
+
+def test_an_invalid_or_depthless_measurement_is_not_partial() -> None:
+    g, _, _ = make()
+    g.check_feedback(Observation(0.0, np.zeros(3), np.zeros((2, 2)), np.ones(2), None, valid=False), 4)
+    g.check_feedback(Observation(0.0, np.zeros(3), None, None, None), 4)  # type: ignore[arg-type]
+    g.check_feedback(Observation(0.0, np.zeros(3), np.zeros((4, 2)), None, None), 4)
+
+
+# -- stop attempts -------------------------------------------------------------------------------------
+def test_a_stop_that_fails_then_succeeds_is_retried_and_logged() -> None:
+    g, arm, sink = make()
+    g.send(np.array([0.1, 0.0, 0.0]))
+    failures = [RuntimeError("attempt 1"), RuntimeError("attempt 2")]
+    real = arm.stop
+
+    def flaky() -> None:
+        real()
+        if failures:
+            raise failures.pop(0)
+
+    arm.stop = flaky  # type: ignore[method-assign]
+    g.stop("converged", "done")
+    ss = sink.one("safety_stop")
+    assert ss["stop_delivered"] is True and ss["stop_attempts"] == 3 and ss["stop_retried"] is True
+    assert ss["stop_error"] == "RuntimeError: attempt 2"  # the last failure
+    assert ss["stop_errors"] == ["RuntimeError: attempt 1", "RuntimeError: attempt 2"]
+
+
+def test_a_first_time_stop_is_not_retried_and_long_errors_are_cut() -> None:
+    g, _, sink = make()
+    g.stop("converged", "done")
+    ss = sink.one("safety_stop")
+    assert ss["stop_attempts"] == 1 and ss["stop_retried"] is False and "stop_error" not in ss
+    g2, arm2, sink2 = make("safety.stop_attempts=1")
+    arm2.stop_error = RuntimeError("x" * 1000)
+    g2.stop("error", "boom")
+    ss2 = sink2.one("safety_stop")
+    assert ss2["stop_error"] == ("RuntimeError: " + "x" * 1000)[:300] and ss2["stop_attempts"] == 1
+
+
+# -- odds and ends ------------------------------------------------------------------------------------------
+def test_speed_ratio_of_exactly_one_plus_round_off_is_left_alone() -> None:
+    g, _, _ = make()
+    at = np.array([1.0 + 1e-9, 0.0, 0.0])  # joint 1's limit is 1.0: the ratio is exactly the threshold
+    assert g.limit(at, obs([0, 0, 0])).tobytes() == at.tobytes() and g.scaled_speed == 0
+    for _ in range(2):
+        g.limit(np.array([2.0, 0.0, 0.0]), obs([0, 0, 0]))
+    assert g.scaled_speed == 2
+
+
+@pytest.mark.parametrize("side", [-1.0, 1.0])
+def test_a_next_position_exactly_on_the_limit_is_allowed(side: float) -> None:
+    g, _, _ = make(simulated=True)  # no margin: the limit is +-90 deg
+    q = [side * 90.0, 0.0, 0.0]
+    tiny = np.array([side * 1e-300, 0.0, 0.0])  # towards the limit, but q + qdot dt == q exactly
+    np.testing.assert_array_equal(g.limit(tiny, obs(q)), tiny)
+
+
+def test_a_clock_without_realtime_is_simulated_time() -> None:
+    class Bare:  # a driver clock that does not say: taken as simulated (no watchdog thread)
+        def now(self) -> float:
+            return 0.0
+
+        def sleep(self, s: float) -> None:
+            pass
+
+    g, _, _ = make(clock=Bare())
+    assert g._watchdog is None
+    g2, _, _ = make(clock=MonotonicClock())
+    assert g2._watchdog is not None and g2._watchdog.daemon  # a forgotten supervisor never keeps a process alive
+    g2.stop("budget", "x")
+    assert not g2._watchdog.is_alive()
+
+
+def test_hung_command_the_watchdog_waits_for_at_most_twice_the_deadline() -> None:
+    # dt 0.2 s: deadline 0.4 s; the watchdog waits max(2 x 0.4, 0.5) = 0.8 s for a hung call.
+    g, arm, _ = make("loop.dt=0.2", clock=MonotonicClock())
+    g.send(np.array([0.1, 0.0, 0.0]))
+    t_sent = arm.journal[-1][1]
+    arm.block_write = threading.Event()
+    with pytest.raises(SafetyStop):
+        g.send(np.array([0.1, 0.0, 0.0]))
+    t_stop = next(t for w, t, _ in arm.journal if w == "stop")
+    assert 0.4 + 0.8 - 0.02 <= t_stop - t_sent <= 0.4 + 0.8 + 0.01 + SLACK, t_stop - t_sent
+    g.stop("deadline", "x")

@@ -46,7 +46,9 @@ EQUIVALENT = Path(__file__).with_name("mutation_equivalent.toml")
 MODULES: dict[str, tuple[list[str], list[str]]] = {
     "loop": (["spjctl/loop.py"], ["tests/test_loop.py", "tests/test_servo.py", "tests/test_safety.py"]),
     "safety": (["spjctl/safety.py"], ["tests/test_safety.py", "tests/test_supervisor.py"]),
-    "controller": (["spjctl/controller.py"], ["tests/test_laws.py", "tests/test_controller.py"]),
+    "controller": (
+        ["spjctl/controller.py"], ["tests/test_laws.py", "tests/test_controller.py", "tests/test_fastpath.py"]
+    ),
     "recording": (
         ["spjctl/recording.py", "spjctl/record/reader.py", "spjctl/record/recorder.py", "spjctl/record/writer.py"],
         ["tests/test_recording.py", "tests/test_recording_writer.py", "tests/test_log_complete.py"],
@@ -57,6 +59,16 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
         ["tests/test_kortex.py", "tests/test_kortex_fake.py", "tests/test_joint_limits.py"],
     ),
 }
+
+#: Tests left out of mutation runs (they run in the suite as usual): real-time runs of a
+#: `spjctl` child process, paced by the wall clock, whose timing does not survive mutmut's
+#: tracing (and whose child is not traced, so they would only slow the mutants down), and a
+#: SIGINT sent to the test process itself, which mutmut's workers ignore.
+DESELECT = [
+    "tests/test_safety.py::test_signal_to_a_running_spjctl_stops_the_arm_once",
+    "tests/test_safety.py::test_a_second_ctrl_c_during_the_stop_waits_until_it_is_done",
+    "tests/test_kill.py",
+]
 
 # Lines that only build a message for people: a string literal with a space in it, or an
 # f-string, alone on its line (continuation lines of a raise/log call).
@@ -69,6 +81,7 @@ class Result:
     status: dict[str, str] = field(default_factory=dict)  # mutant -> killed | survived | timeout | ...
     diffs: dict[str, tuple[str, str]] = field(default_factory=dict)  # survivor -> (function, + line)
     equivalent: dict[str, str] = field(default_factory=dict)  # survivor -> reason
+    timing: dict[str, str] = field(default_factory=dict)  # survivor -> reason (milliseconds only)
     seconds: float = 0.0
 
     def count(self, *states: str) -> int:
@@ -84,11 +97,18 @@ class Result:
 
     @property
     def unexplained(self) -> list[str]:
-        return [m for m in self.survivors if m not in self.equivalent]
+        return [m for m in self.survivors if m not in self.equivalent and m not in self.timing]
 
     @property
     def score(self) -> float:
+        """Killed of the non-equivalent mutants, the timing-only ones counted as not killed."""
         n = len(self.status) - len(self.equivalent)
+        return self.killed / n if n else 1.0
+
+    @property
+    def score_behavioural(self) -> float:
+        """Killed of the mutants a behavioural test can tell apart (timing-only ones left out)."""
+        n = len(self.status) - len(self.equivalent) - len(self.timing)
         return self.killed / n if n else 1.0
 
 
@@ -127,7 +147,7 @@ def _mutmut_config(mutate: list[str], tests: list[str]) -> str:
         'source_paths = ["spjctl", "drivers"]\n'
         f"only_mutate = {arr(mutate)}\n"
         f"pytest_add_cli_args_test_selection = {arr(tests)}\n"
-        'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]\n'
+        f"pytest_add_cli_args = {arr(['-p', 'no:cacheprovider', '-q', *(f'--deselect={t}' for t in DESELECT)])}\n"
         'also_copy = ["configs/", "logs/", "tools/"]\n'
         f"do_not_mutate_patterns = {arr(MESSAGE_LINES)}\n"
         "use_git_change_detection = false\n"
@@ -206,7 +226,7 @@ def collect(module: str, work: Path) -> Result:
         res.diffs[m] = (fn, " / ".join(_norm(ln) for ln in minus) + "  ->  " + " / ".join(_norm(ln) for ln in plus))
         for e in known:
             if e["function"] == fn and _norm(e["mutant"]) in (_norm(ln) for ln in plus):
-                res.equivalent[m] = e["reason"]
+                (res.timing if e.get("kind") == "timing" else res.equivalent)[m] = e["reason"]
                 break
     return res
 
@@ -216,15 +236,17 @@ def report(res: Result, out: Path) -> None:
         f"# mutation: {res.module}",
         "",
         f"generated {len(res.status)}, killed {res.killed}, survived {len(res.survivors)} "
-        f"(equivalent {len(res.equivalent)}, unexplained {len(res.unexplained)}); "
-        f"score {100 * res.score:.1f} % of the non-equivalent; {res.seconds:.0f} s",
+        f"(equivalent {len(res.equivalent)}, timing-only {len(res.timing)}, unexplained {len(res.unexplained)}); "
+        f"score {100 * res.score:.1f} % of the non-equivalent ({100 * res.score_behavioural:.1f} % without the "
+        f"timing-only); {res.seconds:.0f} s",
         "",
     ]
-    for title, names in (("unexplained survivors", res.unexplained), ("equivalent", list(res.equivalent))):
+    for title, names in (("unexplained survivors", res.unexplained), ("equivalent", list(res.equivalent)),
+                         ("timing-only", list(res.timing))):
         lines += [f"## {title}", ""]
         for m in names:
             change = res.diffs[m][1]
-            why = res.equivalent.get(m)
+            why = res.equivalent.get(m) or res.timing.get(m)
             lines.append(f"- `{m}`: `{change}`" + (f" — {why}" if why else ""))
         lines.append("")
     out.write_text("\n".join(lines))
@@ -245,8 +267,8 @@ def run(module: str, jobs: int, profile: str, commit: str | None) -> Result:
     res.seconds = time.monotonic() - t0
     report(res, work / "report.md")
     (work / "result.json").write_text(
-        json.dumps({"status": res.status, "diffs": res.diffs, "equivalent": res.equivalent, "seconds": res.seconds},
-                   indent=1, ensure_ascii=False)
+        json.dumps({"status": res.status, "diffs": res.diffs, "equivalent": res.equivalent, "timing": res.timing,
+                    "seconds": res.seconds}, indent=1, ensure_ascii=False)
     )
     return res
 
@@ -270,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
     bad = [m for m in mods if m not in MODULES]
     if not mods or bad:
         ap.error(f"name modules out of {', '.join(MODULES)} (unknown: {', '.join(bad)})" if bad else "no module")
-    total_n = total_k = total_e = 0
+    total_n = total_k = total_e = total_t = 0
     unexplained = 0
     for m in mods:
         if a.rescan:
@@ -283,17 +305,20 @@ def main(argv: list[str] | None = None) -> int:
         total_n += len(res.status)
         total_k += res.killed
         total_e += len(res.equivalent)
+        total_t += len(res.timing)
         unexplained += len(res.unexplained)
         print(
             f"{m:11s} generated {len(res.status):4d}  killed {res.killed:4d}  equivalent {len(res.equivalent):3d}  "
-            f"unexplained survivors {len(res.unexplained):3d}  score {100 * res.score:5.1f} %  ({res.seconds:.0f} s)"
+            f"timing {len(res.timing):2d}  unexplained {len(res.unexplained):3d}  score {100 * res.score:5.1f} % "
+            f"({100 * res.score_behavioural:5.1f} % w/o timing)  {res.seconds:.0f} s"
         )
         for s in res.unexplained:
             print(f"    {s}: {res.diffs[s][1]}")
     if len(mods) > 1:
         n = total_n - total_e
         print(f"{'total':11s} generated {total_n:4d}  killed {total_k:4d}  equivalent {total_e:3d}  "
-              f"unexplained survivors {unexplained:3d}  score {100 * total_k / max(n, 1):5.1f} %")
+              f"timing {total_t:2d}  unexplained {unexplained:3d}  score {100 * total_k / max(n, 1):5.1f} % "
+              f"({100 * total_k / max(n - total_t, 1):5.1f} % w/o timing)")
     return 0
 
 
