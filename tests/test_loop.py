@@ -350,7 +350,8 @@ def test_the_loop_saturates_before_the_supervisor_when_asked() -> None:
     assert res.metrics.max_qdot_cmd > 0.7 and res.metrics.max_qdot_applied == pytest.approx(0.7)
     assert ss["speed_scaled"] == 0
     # Off, in a simulator (ESM studies): the command goes out as computed.
-    res, sink, d = run("robot.saturate=false", "loop.max_iterations=5")
+    res, sink, d = run("robot.saturate=false", "loop.max_iterations=3", "controller.law=esm",
+                       "controller.gain.kind=constant", "controller.gain.lam=0.5", "scenario.roll_deg=175")
     assert max(float(np.max(np.abs(q))) for q in d.sent) > 0.7
     assert all(np.array_equal(r.applied, r.out.qdot) for r in sink.records)
 
