@@ -103,25 +103,9 @@ def test_the_core_never_imports_drivers() -> None:
     assert {m: d for m, d in bad.items() if d} == {}
 
 
-#: Circles inside drivers/ that issue 15's robot-model and Kortex parts removed (the robot
-#: models are data in drivers/models/; the Kortex fake depends on the adapter's transport seam):
-#: none is left, and no new one may appear anywhere.
-KNOWN_DRIVER_CIRCLES: list[set[str]] = []
-
-
 def test_no_import_circles() -> None:
-    cycles = _cycles(GRAPH)
-    assert [c for c in cycles if any(m.startswith("spjctl") for m in c)] == []
-    new = [c for c in cycles if not any(set(c) <= known for known in KNOWN_DRIVER_CIRCLES)]
-    assert new == []
-
-
-def test_the_kortex_fake_depends_on_the_transport_seam_not_the_adapter_on_the_fake() -> None:
-    assert "drivers.kortex.transport" in GRAPH["drivers.kortex.adapter"]
-    assert "drivers.kortex.transport" in GRAPH["drivers.kortex.fake"]
-    assert not {d for d in GRAPH["drivers.kortex.adapter"] if d.startswith("drivers.kortex.fake")}
-    assert not {d for d in GRAPH["drivers.kortex.transport"] if d.startswith(("drivers.kortex.adapter",
-                                                                              "drivers.kortex.fake"))}
+    """Among spjctl/ and drivers/, every import statement counted (lazy and TYPE_CHECKING ones too)."""
+    assert _cycles(GRAPH) == []
 
 
 def test_the_cli_is_imported_by_nothing() -> None:
