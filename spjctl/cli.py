@@ -126,7 +126,7 @@ def run(
         if path:
             console.print(f"log: {path}")
     if not result.succeeded:
-        err_console.print(f"[red]run failed: {result.reason}[/] ({result.detail})")
+        err_console.print(f"[red]run failed: {result.reason}[/] ({result.detail})", soft_wrap=True, highlight=False)
         raise typer.Exit(EXIT_FAIL)
 
 

@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import orjson
@@ -64,6 +65,25 @@ def log_config(data: LogData, check_driver: bool = False) -> RunConfig:
     return validate(raw, f"{data.path} (recorded config)", check_driver)
 
 
+def _bad(data: LogData, where: str, what: str, exc: BaseException | None = None) -> LogError:
+    why = f" ({str(exc)[:120]})" if exc is not None else ""
+    return LogError(f"{data.path}: {where}: {what}{why}")
+
+
+def _meta(data: LogData, di: dict[str, str], key: str, parse: Any) -> Any:
+    """One driver_info field, parsed, or a LogError naming it."""
+    if key not in di:
+        raise _bad(data, f"driver_info.{key}", "missing")
+    try:
+        return parse(di[key])
+    except (ValueError, TypeError, orjson.JSONDecodeError) as exc:
+        raise _bad(data, f"driver_info.{key}", "malformed", exc) from None
+
+
+def _json_mat(shape: tuple[int, ...]) -> Any:
+    return lambda v: np.asarray(orjson.loads(v), dtype=np.float64).reshape(shape)
+
+
 def controller_from_log(data: LogData, cfg: RunConfig) -> Controller:
     with malformed(lambda: f"{data.path}: metadata driver_info"):
         return _controller_from_log(data, cfg)
@@ -74,11 +94,11 @@ def _controller_from_log(data: LogData, cfg: RunConfig) -> Controller:
     if di is None:
         raise LogError(f"{data.path}: no driver_info metadata in this log")
     target = Target(cfg)
-    n = int(di["n_joints"])
-    eMc = np.asarray(orjson.loads(di["eMc"]), dtype=np.float64).reshape(4, 4)
+    n = _meta(data, di, "n_joints", int)
+    eMc = _meta(data, di, "eMc", _json_mat((4, 4)))
     s_star = target.s_star  # unless the camera taught its own (drivers.inject)
     if "s_star" in di:
-        s_star = np.asarray(orjson.loads(di["s_star"]), dtype=np.float64).reshape(-1, 2)
+        s_star = _meta(data, di, "s_star", _json_mat((-1, 2)))
     kin = chain_from_dict(orjson.loads(di["kinematics"])) if "kinematics" in di else None
     limits = None
     if "q_min" in di and "q_max" in di:
@@ -88,8 +108,33 @@ def _controller_from_log(data: LogData, cfg: RunConfig) -> Controller:
         limits = (np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
     noise = float(di["feature_noise"]) if "feature_noise" in di else None
     return Controller(
-        cfg.controller, s_star, target.Z_star, target.cdMo, eMc, n, int(di["roll_joint"]), kin, limits, noise
+        cfg.controller, s_star, target.Z_star, target.cdMo, eMc, n, _meta(data, di, "roll_joint", int), kin, limits,
+        noise
     )
+
+
+def _field(data: LogData, topic: str, msg: dict[str, Any], key: str, shape: tuple[int, ...] | None = None,
+           optional: bool = False) -> Any:
+    """One array field of a recorded message as float64 (None if optional and absent), or a
+    LogError naming the topic, the iteration and the field."""
+    where = f"{topic} k={str(msg.get('k'))[:20]}"
+    v = msg.get(key)
+    if v is None:
+        if optional:
+            return None
+        raise _bad(data, where, f"field {key} missing")
+    try:
+        a = np.asarray(v, dtype=np.float64)
+        return a.reshape(shape) if shape is not None else a
+    except (ValueError, TypeError) as exc:
+        raise _bad(data, where, f"field {key} malformed", exc) from None
+
+
+def _k(data: LogData, topic: str, msg: dict[str, Any]) -> int:
+    k = msg.get("k")
+    if k.__class__ is not int:
+        raise _bad(data, topic, f"field k is {str(k)[:20]!r}, not an iteration number")
+    return k
 
 
 def resim_config(data: LogData) -> RunConfig:
@@ -147,31 +192,34 @@ def replay(path: str | Path, tolerance: float = 0.0, allow_partial: bool = False
     ctrl = controller_from_log(data, cfg)
     obs_msgs, cmd_msgs = data.topic(T_OBS), data.topic(T_CMD)
     with malformed(lambda: f"{data.path}: {T_CMD} messages"):
-        cmds = {c["k"]: c for c in cmd_msgs}
+        cmds = {_k(data, T_CMD, c): c for c in cmd_msgs}
     at: dict[str, object] = {"i": None, "k": None}  # the record being replayed, for the error
     with malformed(lambda: f"{data.path}: {T_OBS} message {at['i']} (k = {clip(at['k'], 30)}) or its {T_CMD}"):
-        return _replay_steps(obs_msgs, cmds, ctrl, tolerance, at)
+        return _replay_steps(data, obs_msgs, cmds, ctrl, tolerance, at)
 
 
 def _replay_steps(
-    obs_msgs: list[dict], cmds: dict, ctrl: Controller, tolerance: float, at: dict[str, object]
+    data: LogData, obs_msgs: list[dict], cmds: dict, ctrl: Controller, tolerance: float, at: dict[str, object]
 ) -> ReplayReport:
     max_diff, first, steps = 0.0, None, 0
     for i, o in enumerate(obs_msgs):
         at["i"], at["k"] = i, o.get("k") if isinstance(o, dict) else None
         if o.get("eJe") is None or not o.get("valid", False):
             continue  # a held step: the controller did not run
-        c = cmds.get(o["k"])
+        c = cmds.get(_k(data, T_OBS, o))
         if c is None:
             break  # the log ends between the two messages of this step
-        q = np.asarray(o["q"], dtype=np.float64)
-        eJe = _mat(o["eJe"], (6, q.size))
-        s = _mat(o["s"], (-1, 2))
-        out = ctrl.step(s, np.asarray(o["Z"], dtype=np.float64), _mat(o.get("cMo"), (4, 4)), eJe, q)
+        q = _field(data, T_OBS, o, "q")
+        eJe = _field(data, T_OBS, o, "eJe", (6, q.size))
+        s = _field(data, T_OBS, o, "s", (-1, 2))
+        Z = _field(data, T_OBS, o, "Z")
+        out = ctrl.step(s, Z, _field(data, T_OBS, o, "cMo", (4, 4), optional=True), eJe, q)
         if c.get("qdot_cmd") is None:  # version 2 leaves a non-finite command out of the log
             d = 0.0 if not np.isfinite(out.qdot).all() else float("inf")
         else:
-            rec = np.asarray(c["qdot_cmd"], dtype=np.float64)
+            rec = _field(data, T_CMD, c, "qdot_cmd")
+            if rec.shape != out.qdot.shape:
+                raise _bad(data, f"{T_CMD} k={o['k']}", f"field qdot_cmd has {rec.size} values, not {out.qdot.size}")
             d = float(np.max(np.abs(out.qdot - rec))) if rec.size else 0.0
             if not np.isfinite(d):
                 d = 0.0 if np.array_equal(out.qdot, rec, equal_nan=True) else float("inf")

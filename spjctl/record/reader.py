@@ -78,9 +78,13 @@ class LogData:
         end = self.end_event()
         if end is None:
             return f"{self.path}: no end event: the run's end was not recorded"
-        metrics = (end.get("data") or {}).get("metrics") or {}
+        d = end.get("data") or {}
+        metrics = d.get("metrics") or {}
         n_obs, n_it = len(self.topic(T_OBS)), metrics.get("iterations")
-        if isinstance(n_it, int) and n_obs < n_it:
+        # A run cut by a signal or an exception may have counted the step it was in without
+        # recording it: one observation less is still the whole run.
+        slack = 1 if d.get("reason") in ("interrupted", "error", "record_failed") else 0
+        if isinstance(n_it, int) and n_obs < n_it - slack:
             return f"{self.path}: ends before its recorded iteration count ({n_obs} observations, {n_it} iterations)"
         return None
 

@@ -26,6 +26,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
+    AttachmentIndex,
     Channel,
     Chunk,
     ChunkIndex,
@@ -52,6 +53,7 @@ _RECORD_CLASSES: dict[int, Any] = {
     Opcode.MESSAGE_INDEX: MessageIndex,
     Opcode.CHUNK_INDEX: ChunkIndex,
     Opcode.ATTACHMENT: Attachment,
+    Opcode.ATTACHMENT_INDEX: AttachmentIndex,
     Opcode.STATISTICS: Statistics,
     Opcode.METADATA: Metadata,
     Opcode.METADATA_INDEX: MetadataIndex,
@@ -156,20 +158,26 @@ def _chunk_records(chunk: Chunk) -> tuple[list[Any], bool]:
     if len(data) != chunk.uncompressed_size:
         raise DamagedError(f"decompresses to {len(data)} bytes, its header says {chunk.uncompressed_size}")
     crc_ok = chunk.uncompressed_crc == 0 or zlib.crc32(data) == chunk.uncompressed_crc
-    out = []
+    out: list[Any] = []
     pos, n = 0, len(data)
-    while pos < n:
-        if pos + 9 > n:
-            raise DamagedError("ends inside a record")
-        op = data[pos]
-        (ln,) = _U64.unpack_from(data, pos + 1)
-        end = pos + 9 + ln
-        if end > n:
-            raise DamagedError("a record runs past the chunk's end")
-        if op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
-            out.append(_parse(op, data[pos + 9 : end]))
-        pos = end
-    return out, crc_ok
+    try:
+        while pos < n:
+            if pos + 9 > n:
+                raise DamagedError("ends inside a record")
+            op = data[pos]
+            (ln,) = _U64.unpack_from(data, pos + 1)
+            end = pos + 9 + ln
+            if end > n:
+                raise DamagedError("a record runs past the chunk's end")
+            if op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+                out.append(_parse(op, data[pos + 9 : end]))
+            pos = end
+    except DamagedError:
+        if crc_ok:
+            raise
+        # Its CRC failed as well: keep the records before the damage, flagged (the
+        # official reader returns them before it stops).
+    return out, crc_ok and pos >= n
 
 
 class _Walker:

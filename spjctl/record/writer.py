@@ -85,7 +85,11 @@ class _File:
             raise
 
     def seek(self, offset: int, whence: int = 0) -> int:
-        return self._f.seek(offset, whence)
+        try:  # a buffered seek writes the buffer out first
+            return self._f.seek(offset, whence)
+        except OSError as exc:
+            self.error = self.error or exc
+            raise
 
     def flush(self) -> None:
         try:
@@ -148,9 +152,9 @@ class _LogWriter:
     def flush(self) -> None:
         try:
             self._w.flush()
-        except RuntimeError:
+        except RuntimeError as exc:
             self.check()
-            raise
+            raise OSError(f"MCAP writer: {exc}") from None
         self.check()
 
     def add(self, topic: str, ns: int, payload: bytes) -> None:
@@ -236,9 +240,9 @@ class _LogWriter:
         try:
             try:
                 self._w.close()
-            except RuntimeError:
+            except RuntimeError as exc:
                 self.check()
-                raise
+                raise OSError(f"MCAP writer: {exc}") from None
             for ch in self._ch.values():
                 ch.close()
         finally:
