@@ -190,6 +190,8 @@ def test_a_recorder_failing_mid_run_stops_the_run(tmp_path: Path, writer: str, f
     rec = McapRecorder(log, cfg, drv.info, overwrite=False)
 
     def at(k: int, _e: float) -> None:
+        if k == 40:
+            time.sleep(0.06)  # past record.flush_period_s of wall time: the next iteration flushes a chunk
         if k != 60:
             return
         if fault == "writer_killed":
@@ -214,7 +216,7 @@ def test_a_recorder_failing_mid_run_stops_the_run(tmp_path: Path, writer: str, f
     assert rec.failed == result.detail
     if fault == "writer_killed":  # what was written stays readable: every flushed chunk
         data = read_log(log)
-        assert not data.complete and 0 < len(data.topic(T_OBS)) <= 61
+        assert not data.complete and 41 <= len(data.topic(T_OBS)) <= 61
 
 
 def _small_tmpfs(path: Path, size: str) -> Iterator[Path] | None:
