@@ -73,11 +73,11 @@ def _bad(data: LogData, where: str, what: str, exc: BaseException | None = None)
 def _meta(data: LogData, di: dict[str, str], key: str, parse: Any) -> Any:
     """One driver_info field, parsed, or a LogError naming it."""
     if key not in di:
-        raise _bad(data, f"driver_info.{key}", "missing")
+        raise _bad(data, f"metadata driver_info.{key}", "missing")
     try:
         return parse(di[key])
     except (ValueError, TypeError, orjson.JSONDecodeError) as exc:
-        raise _bad(data, f"driver_info.{key}", "malformed", exc) from None
+        raise _bad(data, f"metadata driver_info.{key}", "malformed", exc) from None
 
 
 def _json_mat(shape: tuple[int, ...]) -> Any:
@@ -117,7 +117,7 @@ def _field(data: LogData, topic: str, msg: dict[str, Any], key: str, shape: tupl
            optional: bool = False) -> Any:
     """One array field of a recorded message as float64 (None if optional and absent), or a
     LogError naming the topic, the iteration and the field."""
-    where = f"{topic} k={str(msg.get('k'))[:20]}"
+    where = f"{topic} message k={str(msg.get('k'))[:20]}"
     v = msg.get(key)
     if v is None:
         if optional:
@@ -133,7 +133,7 @@ def _field(data: LogData, topic: str, msg: dict[str, Any], key: str, shape: tupl
 def _k(data: LogData, topic: str, msg: dict[str, Any]) -> int:
     k = msg.get("k")
     if k.__class__ is not int:
-        raise _bad(data, topic, f"field k is {str(k)[:20]!r}, not an iteration number")
+        raise _bad(data, f"{topic} message", f"field k is {str(k)[:20]!r}, not an iteration number")
     return k
 
 
@@ -217,9 +217,10 @@ def _replay_steps(
         if c.get("qdot_cmd") is None:  # version 2 leaves a non-finite command out of the log
             d = 0.0 if not np.isfinite(out.qdot).all() else float("inf")
         else:
-            rec = _field(data, T_CMD, c, "qdot_cmd")
+            rec = _field(data, f"{T_CMD} for {T_OBS}", c, "qdot_cmd")
             if rec.shape != out.qdot.shape:
-                raise _bad(data, f"{T_CMD} k={o['k']}", f"field qdot_cmd has {rec.size} values, not {out.qdot.size}")
+                raise _bad(data, f"{T_CMD} for {T_OBS} message k={o['k']}",
+                           f"field qdot_cmd has {rec.size} values, not {out.qdot.size}")
             d = float(np.max(np.abs(out.qdot - rec))) if rec.size else 0.0
             if not np.isfinite(d):
                 d = 0.0 if np.array_equal(out.qdot, rec, equal_nan=True) else float("inf")

@@ -136,7 +136,7 @@ def test_two_concurrent_runs_on_one_log(tmp_path: Path) -> None:
     log = tmp_path / "same.mcap"
     first = subprocess.Popen(
         [sys.executable, "-m", "spjctl", "run", "-q", "--log", str(log), "--set", "loop.realtime=true",
-         "--set", "loop.max_iterations=40"],
+         "--set", "loop.max_iterations=3000"],  # 2 minutes: stopped below
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
@@ -150,12 +150,14 @@ def test_two_concurrent_runs_on_one_log(tmp_path: Path) -> None:
             )
             assert second.returncode == 2
             assert ("log exists" if not extra else "another run is writing this log") in one_line(second.stderr)
+            assert first.poll() is None  # the first run was still going
+        first.send_signal(signal.SIGINT)
         _, err = first.communicate(timeout=120)
     finally:
         first.kill()
-    assert first.returncode == 1 and "budget" in err  # 40 iterations of a run that needs more
-    data = read_log(log)
-    assert data.complete and not data.problems and len(data.topic(T_OBS)) == 40
+    assert first.returncode == 130 and "Traceback" not in err
+    data = read_log(log)  # the first run's log, whole
+    assert data.complete and not data.problems and data.end_event()["data"]["reason"] == "interrupted"
 
 
 def test_a_folder_that_cannot_be_made(tmp_path: Path) -> None:

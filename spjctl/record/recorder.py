@@ -20,7 +20,9 @@ import contextlib
 import fcntl
 import math
 import os
+import signal
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +56,25 @@ class LogBusyError(OSError):
 
 class LogCreateError(OSError):
     """The log file or its folder cannot be created (read-only, a file in the way, ...)."""
+
+
+_HELD = {signal.SIGINT, signal.SIGTERM}
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Ctrl-C / SIGTERM wait until a write is whole: an interrupt in the middle of a pipe
+    message or of the MCAP writer's output would leave a log nobody can finalize. (The
+    signal is delivered, and the run stops, right after.)"""
+    try:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+    except (AttributeError, ValueError, OSError):  # no pthread_sigmask here
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def open_log(path: str | Path, overwrite: bool = False, unique: bool = False) -> tuple[int, Path]:
@@ -160,7 +181,8 @@ class McapRecorder:
                 with self._proc.lock:
                     self._rid = self._proc.next_id
                     self._proc.next_id += 1
-                self._proc.send(("o", self._rid, str(self.path), self.law, meta))
+                with _signals_held():
+                    self._proc.send(("o", self._rid, str(self.path), self.law, meta))
         except BaseException:
             self._release()
             raise
@@ -254,6 +276,10 @@ class McapRecorder:
         """Write (or send) the queued iterations, then the ``tail`` operations, in order."""
         if self._failed is not None:
             return
+        with _signals_held():
+            self._drain_now(tail)
+
+    def _drain_now(self, tail: tuple[tuple[Any, ...], ...]) -> None:
         pending, self._pending = self._pending, []
         rows = [self._row(rec) for rec in pending]
         if self._lw is not None:
@@ -332,7 +358,8 @@ class McapRecorder:
             return
         self._closed = True
         try:
-            self._close()
+            with _signals_held():
+                self._close()
         finally:
             self._release()
         if self._failed is not None:
