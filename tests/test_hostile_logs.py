@@ -326,10 +326,14 @@ def kill_and_measure(tmp_path: Path, realtime: bool, wait_s: float, sig: int = s
     obs = data.topic(T_OBS)
     k_loop, k_log = max(wall), (obs[-1]["k"] if obs else -1)
     dt = 0.04
+    if k_log >= k_loop:  # the log holds every iteration the loop reported (and maybe the next)
+        lost_sim = lost_wall = 0.0
+    else:
+        lost_sim = (k_loop - k_log) * dt
+        lost_wall = t_kill - max((m for k, m in wall.items() if k <= k_log), default=min(wall.values()))
     return {
         "returncode": proc.returncode, "stderr": err, "data": data, "k_loop": k_loop, "k_log": k_log,
-        "lost_sim_s": (k_loop - k_log) * dt,
-        "lost_wall_s": t_kill - wall.get(k_log, wall[min(wall)]),
+        "lost_sim_s": lost_sim, "lost_wall_s": lost_wall,
     }
 
 

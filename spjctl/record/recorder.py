@@ -3,7 +3,7 @@
 - Nothing overwritten: the file is created exclusively (an existing log is refused unless
   ``overwrite``; a default name gets a ``-2``, ``-3``... suffix) and locked (``flock``) for the
   whole run, so a second run on the same path refuses.
-- Nothing lost on a kill: the queued iterations go to the writer at least every
+- Nothing lost on a kill: the queued iterations go to the writer at least every half
   ``record.flush_period_s`` of wall time *and* of the run's own (simulated) time, and the open
   chunk is closed at least every ``flush_period_s`` of wall time. A ``kill -9`` of the loop's
   process loses at most that (the writer process finalizes what it was sent); ``close()``
@@ -189,6 +189,8 @@ class McapRecorder:
         self._last_flush = time.monotonic()
         self._t = 0.0
         self._t_sent: float | None = None  # run time of the last drain (first iteration's at first)
+        self._w_sent = self._last_flush  # wall time of the last drain
+        self._send_period = self.flush_period / 2
         self._target_M: np.ndarray | None = None
         self._pending: list[IterationRecord] = []
 
@@ -226,13 +228,15 @@ class McapRecorder:
         now = time.monotonic()
         if len(self._pending) >= self.MAX_PENDING or now - self._last_flush >= self.flush_period:
             self._drain(("f",))
-            self._last_flush, self._t_sent = now, t
-        elif t - self._t_sent >= self.flush_period:
-            # A second of the run's own time (faster than real time in a simulation): hand it
-            # to the writer process, which finalizes it if this process dies; inline, only a
-            # closed chunk survives a kill.
-            self._drain() if self._lw is None else self._drain(("f",))
+            self._last_flush = self._w_sent = now
             self._t_sent = t
+        elif t - self._t_sent >= self._send_period or now - self._w_sent >= self._send_period:
+            # Half a period of the run's own time (faster than real time in a simulation) or
+            # of wall time: hand it to the writer process, which finalizes it if this process
+            # dies, so a kill loses < flush_period_s of either; inline, only a closed chunk
+            # survives a kill.
+            self._drain() if self._lw is None else self._drain(("f",))
+            self._t_sent, self._w_sent = t, now
         if self._failed is not None:
             self._raise_once()
 
