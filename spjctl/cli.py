@@ -23,12 +23,33 @@ from rich.table import Table
 from spjctl.config import ConfigError, RunConfig, clip, config_to_dict, load_config
 
 app = typer.Typer(
-    help="Switched Part Jacobian adaptive visual servoing (SPJASM): run, record, replay.",
+    help=(
+        "Switched Part Jacobian adaptive visual servoing (SPJASM): run, record, replay.\n\n"
+        "Exit codes: 0 success (a run converged, a replay matched); 1 a run ended with a named failure, "
+        "a replay mismatch or a partial log; 2 bad input (config, file, field, driver); 130 interrupted."
+    ),
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
 )
 config_app = typer.Typer(help="Inspect configs.", no_args_is_help=True)
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        from spjctl import __version__
+
+        typer.echo(f"spjctl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_show_version, is_eager=True, help="Print the version and exit")
+    ] = False,
+) -> None:
+    """Switched Part Jacobian adaptive visual servoing (SPJASM): run, record, replay."""
 app.add_typer(config_app, name="config")
 
 console = Console()
@@ -90,6 +111,7 @@ def run(
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Compute and log commands, never send them")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the --log file if it exists")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+    json_: Annotated[bool, typer.Option("--json", help="Print the outcome and metrics as one JSON object")] = False,
 ) -> None:
     """Run the servo loop on a driver and record it to MCAP."""
     from spjctl.driver import UnknownDriverError
@@ -116,7 +138,13 @@ def run(
     except KeyboardInterrupt as exc:
         err_console.print(f"[yellow]interrupted ({exc or 'SIGINT'}); arm stopped, log finalized[/]")
         raise typer.Exit(EXIT_INTERRUPT) from None
-    if not quiet:
+    if json_:
+        import orjson
+
+        doc = {"reason": result.reason, "detail": result.detail, "succeeded": result.succeeded,
+               "metrics": result.metrics.to_dict(), "timing": result.timing, "log": str(path) if path else None}
+        typer.echo(orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY).decode())
+    elif not quiet:
         title = f"{cfg.driver} · {cfg.controller.law} · roll {cfg.scenario.roll_deg:g}°"
         console.print(metrics_table(title, result.reason, result.detail, result.metrics.to_dict(), cfg.loop.dt))
         if result.timing is not None:  # fixed-rate loop (spjctl.rate): period, jitter, overruns
@@ -128,6 +156,14 @@ def run(
     if not result.succeeded:
         err_console.print(f"[red]run failed: {result.reason}[/] ({result.detail})", soft_wrap=True, highlight=False)
         raise typer.Exit(EXIT_FAIL)
+
+
+@config_app.command("schema")
+def config_schema() -> None:
+    """Print the JSON schema of a run config (pydantic), every field with its type, default and limits."""
+    import json
+
+    typer.echo(json.dumps(RunConfig.model_json_schema(), indent=2))
 
 
 @config_app.command("show")
@@ -163,9 +199,15 @@ def _read(path: Path, topics: set[str] | None = None):  # -> LogData
 
 
 @app.command()
-def info(log: LogArg) -> None:
+def info(
+    log: LogArg,
+    json_: Annotated[bool, typer.Option("--json", help="Print the summary as one JSON object")] = False,
+) -> None:
     """Summarize a log: topics, counts, duration, metrics, config."""
     data = _read(log)
+    if json_:
+        _info_json(log, data)
+        return
     t = Table(title=str(log))
     t.add_column("topic")
     t.add_column("messages", justify="right")
@@ -203,6 +245,32 @@ def info(log: LogArg) -> None:
         problems.append(v)
     for p in problems:
         err_console.print(f"[red]{p}[/]", highlight=False, soft_wrap=True)
+    if problems:
+        raise typer.Exit(EXIT_INPUT)
+
+
+def _info_json(log: Path, data: Any) -> None:
+    import orjson
+
+    times = [x for ts in data.log_times.values() for x in ts]
+    meta = data.metadata.get("spjctl", {})
+    end = data.end_event()
+    problems = list(data.problems)
+    v = data.check_version()
+    if v:
+        problems.append(v)
+    doc = {
+        "log": str(log),
+        "complete": data.complete,
+        "topics": {t: len(m) for t, m in sorted(data.messages.items())},
+        "duration_s": (max(times) - min(times)) / 1e9 if times else None,
+        "schema_version": data.schema_version,
+        "driver": meta.get("driver"),
+        "seed": meta.get("seed"),
+        "outcome": end.get("data") if isinstance(end, dict) else None,
+        "problems": problems,
+    }
+    typer.echo(orjson.dumps(doc, option=orjson.OPT_NON_STR_KEYS).decode())
     if problems:
         raise typer.Exit(EXIT_INPUT)
 

@@ -1,0 +1,47 @@
+"""CLI conventions (issue 11.6): --version, exit codes in --help, config schema, --json."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from spjctl import __version__
+from spjctl.cli import app
+from spjctl.config import RunConfig, validate
+
+runner = CliRunner()
+
+
+def test_version() -> None:
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.stdout == f"spjctl {__version__}\n"
+
+
+def test_exit_codes_are_in_the_help() -> None:
+    r = runner.invoke(app, ["--help"])
+    text = " ".join(r.stdout.split())
+    assert r.exit_code == 0 and "Exit codes: 0 success" in text and "2 bad input" in text and "130 interrupted" in text
+
+
+def test_config_schema_is_the_json_schema_of_a_run_config() -> None:
+    r = runner.invoke(app, ["config", "schema"])
+    assert r.exit_code == 0
+    schema = json.loads(r.stdout)
+    assert schema == json.loads(json.dumps(RunConfig.model_json_schema()))
+    assert {"loop", "controller", "record", "robot"} <= set(schema["properties"])
+    assert validate({}, "defaults").loop.dt == schema["$defs"]["LoopConfig"]["properties"]["dt"]["default"]
+
+
+def test_run_and_info_json(tmp_path: Path) -> None:
+    log = tmp_path / "j.mcap"
+    r = runner.invoke(app, ["run", "--json", "--log", str(log)])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)  # one object, nothing else on stdout
+    assert doc["reason"] == "converged" and doc["metrics"]["iterations"] == 176 and doc["log"] == str(log)
+    r = runner.invoke(app, ["info", "--json", str(log)])
+    assert r.exit_code == 0, r.output
+    info = json.loads(r.stdout)
+    assert info["complete"] and info["topics"]["/spjctl/observation"] == 176 and info["schema_version"] == 2
+    assert info["outcome"]["metrics"] == doc["metrics"] and info["problems"] == []
