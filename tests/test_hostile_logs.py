@@ -531,3 +531,18 @@ def test_golden_fails_on_a_damaged_golden_log(tmp_path: Path, monkeypatch: pytes
                                                                   d / "spjasm_180.mcap")])
     rc, out, _ = invoke("golden")
     assert rc == 1 and "partial log" in out
+
+
+def test_the_writer_process_does_not_keep_a_log_locked(tmp_path: Path) -> None:
+    """The writer process is forked while the first log is open and locked: it must not
+    inherit the lock, or that path stays refused for as long as the writer lives."""
+    from spjctl.record import writer
+
+    if writer._PROC is not None:  # a fresh fork, while a lock is held
+        writer._PROC.kill()
+        writer._PROC = None
+    log = tmp_path / "again.mcap"
+    cfg = load_config(None, ["record.writer=process"])
+    for _ in range(3):
+        res, _ = run_episode(cfg, log, overwrite=True)
+        assert res.converged and read_log(log).complete

@@ -336,6 +336,7 @@ class _WriterProcess:
             try:
                 os.close(w_ops)
                 os.close(r_ack)
+                _close_inherited(r_ops, w_ack)
                 _serve(Connection(r_ops, writable=False), Connection(w_ack, readable=False))
             except BaseException:
                 traceback.print_exc()
@@ -401,6 +402,18 @@ class _WriterProcess:
                 c.close()
             except OSError:
                 pass
+
+
+def _close_inherited(*keep: int) -> None:
+    """Close every descriptor the child inherited but its pipes and stdio: above all the
+    flock'ed log files of the recorders open at the fork (a lock lives as long as any holder
+    of its descriptor, so the child would lock those paths for its whole life), and the
+    parent's sockets (a simulator's, a robot's), which the child must never touch."""
+    lo = 3
+    for fd in sorted(keep):
+        os.closerange(lo, fd)
+        lo = fd + 1
+    os.closerange(lo, 1 << 16)
 
 
 def _serve(rx: Any, tx: Any) -> None:
