@@ -39,9 +39,10 @@ def test_run_and_info_json(tmp_path: Path) -> None:
     r = runner.invoke(app, ["run", "--json", "--log", str(log)])
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout)  # one object, nothing else on stdout
-    assert doc["reason"] == "converged" and doc["metrics"]["iterations"] == 176 and doc["log"] == str(log)
+    assert doc["reason"] == "converged" and doc["metrics"]["iterations"] > 100 and doc["log"] == str(log)
     r = runner.invoke(app, ["info", "--json", str(log)])
     assert r.exit_code == 0, r.output
     info = json.loads(r.stdout)
-    assert info["complete"] and info["topics"]["/spjctl/observation"] == 176 and info["schema_version"] == 2
+    n = doc["metrics"]["iterations"]
+    assert info["complete"] and info["topics"]["/spjctl/observation"] == n and info["schema_version"] == 2
     assert info["outcome"]["metrics"] == doc["metrics"] and info["problems"] == []

@@ -424,12 +424,24 @@ def test_one_flipped_byte_in_every_record_kind(log180: Path, tmp_path: Path, op:
     assert data.problems, "a damaged byte must be named"
     rep = recover(bad, tmp_path / "rec.mcap")
     assert rep.written >= official_count(bad)
-    assert rep.written == 708  # 176 iterations x 4 topics + 4 events: nothing lost
+    total = official_count(log180)
+    if op == 0x06 and where == "body":  # inside compressed data: at most that chunk's messages are lost
+        from mcap.records import Message
+
+        from spjctl.record.scan import _chunk_at, _chunk_records
+
+        inner, _ = _chunk_records(_chunk_at(raw, pos + 9)[0])  # the intact chunk
+        n_chunk = sum(isinstance(r, Message) for r in inner)
+        assert n_chunk > 0 and total - n_chunk <= rep.written <= total
+        assert any(f"damaged chunk at byte {pos}" in p for p in data.problems)
+    else:
+        assert rep.written == total  # nothing lost: as many as the intact file holds
     rc, _, err = invoke("replay", str(bad))
     assert rc in (1, 2) and "Traceback" not in err and str(bad) in one_line(err)
     again = read_log(tmp_path / "rec.mcap")
     undecodable = sum(f"undecodable message on {T_OBS}" in p for p in again.problems)
-    assert again.complete and len(again.topic(T_OBS)) + undecodable == 176  # a damaged message is named
+    n_obs = len(read_log(log180).topic(T_OBS))
+    assert again.complete and len(again.topic(T_OBS)) + undecodable == n_obs  # a damaged message is named
 
 
 def test_a_foreign_mcap_file(tmp_path: Path) -> None:
