@@ -70,6 +70,13 @@ def fail_input(msg: str) -> typer.Exit:
     return typer.Exit(EXIT_INPUT)
 
 
+def unconfirmed_stop(stop: dict | None) -> str:
+    """What to tell the user when the Stop was not acknowledged (safety_stop: stop_delivered false)."""
+    why = (stop or {}).get("stop_error")
+    tail = f" (last Stop error: {clip(why, 200)})" if why else ""
+    return (f"Stop NOT confirmed: the arm may still be moving, use the emergency stop{tail}")
+
+
 def resolve_config(config: Path | None, overrides: list[str] | None, extra: list[str] | None = None) -> RunConfig:
     try:
         return load_config(config, (overrides or []) + (extra or []))
@@ -116,6 +123,7 @@ def run(
     """Run the servo loop on a driver and record it to MCAP."""
     from spjctl.driver import UnknownDriverError
     from spjctl.episode import run_episode, terminate_as_interrupt
+    from spjctl.loop import stop_confirmed
     from spjctl.record.recorder import LogBusyError, LogCreateError, LogExistsError
 
     extra = []
@@ -136,12 +144,23 @@ def run(
     except ConfigError as exc:
         raise fail_input(str(exc)) from None
     except KeyboardInterrupt as exc:
-        err_console.print(f"[yellow]interrupted ({exc or 'SIGINT'}); arm stopped, log finalized[/]")
+        stop = getattr(exc, "spjctl_stop", None)
+        said = "arm stopped" if stop_confirmed(stop) else unconfirmed_stop(stop)
+        err_console.print(f"[yellow]interrupted ({exc or 'SIGINT'}); {said}, log finalized[/]",
+                          highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_INTERRUPT) from None
+    except Exception as exc:
+        stop = getattr(exc, "spjctl_stop", None)
+        if _is_input_error(exc) or stop_confirmed(stop):
+            raise  # the edge says it in one line
+        err_console.print(f"[red]run failed: error[/] ({type(exc).__name__}: {clip(exc, 300)}); "
+                          f"{unconfirmed_stop(stop)}", highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_FAIL) from None
     if json_:
         import orjson
 
         doc = {"reason": result.reason, "detail": result.detail, "succeeded": result.succeeded,
+               "stop_confirmed": result.stop_confirmed,
                "metrics": result.metrics.to_dict(), "timing": result.timing, "log": str(path) if path else None}
         typer.echo(orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY).decode())
     elif not quiet:
@@ -154,7 +173,12 @@ def run(
         if path:
             console.print(f"log: {path}")
     if not result.succeeded:
-        err_console.print(f"[red]run failed: {result.reason}[/] ({result.detail})", soft_wrap=True, highlight=False)
+        said = "" if result.stop_confirmed else f"; {unconfirmed_stop(result.stop)}"
+        err_console.print(f"[red]run failed: {result.reason}[/] ({result.detail}){said}",
+                          highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_FAIL)
+    if not result.stop_confirmed:  # converged, but the final Stop was never acknowledged
+        err_console.print(f"[red]{unconfirmed_stop(result.stop)}[/]", highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_FAIL)
 
 

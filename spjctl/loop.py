@@ -9,6 +9,7 @@ once on every exit path, before returning or raising). Outcomes are named
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -52,12 +53,22 @@ def settle_threshold(cfg: RunConfig, feature_noise: float | None) -> float | Non
     return cfg.loop.settle_factor * feature_noise
 
 
+def stop_confirmed(stop: dict | None) -> bool:
+    return stop is None or bool(stop.get("stop_delivered", True))
+
+
 @dataclass
 class RunResult:
     reason: str
     detail: str
     metrics: Metrics
     timing: dict | None = None  # loop timing (spjctl.rate.TimingStats) when the loop kept a rate
+    stop: dict | None = None  # how the final Stop went (the safety_stop event's stop_* fields)
+
+    @property
+    def stop_confirmed(self) -> bool:
+        """False when the driver never acknowledged the Stop: a real arm may still be moving."""
+        return stop_confirmed(self.stop)
 
     @property
     def converged(self) -> bool:
@@ -104,6 +115,7 @@ def run_loop(
     settle = settle_threshold(cfg, info.feature_noise)
     streak = 0  # consecutive iterations below the settle threshold
     guard = Supervisor(cfg, driver, sink)
+    in_flight: BaseException | None = None  # an exception on its way out (after the Stop)
     n_points = len(target.points_o)
     try:
         for k in range(lp.max_iterations):
@@ -181,9 +193,11 @@ def run_loop(
         reason, detail = exc.reason, exc.detail
     except KeyboardInterrupt as exc:
         reason, detail = "interrupted", str(exc) or "SIGINT (KeyboardInterrupt)"
+        in_flight = exc
         raise
     except Exception as exc:
         reason, detail = "error", f"{type(exc).__name__}: {exc}"
+        in_flight = exc
         raise
     finally:
         # Stop exactly once and record why (safety_stop event); SIGINT/SIGTERM wait.
@@ -194,5 +208,8 @@ def run_loop(
                 "end",
                 {"reason": reason, "detail": detail, "metrics": metrics.to_dict()},
             )
+        if in_flight is not None:  # the CLI must say whether the arm was stopped, exception or not
+            with contextlib.suppress(AttributeError, TypeError):
+                in_flight.spjctl_stop = guard.stop_result  # type: ignore[attr-defined]
     timing = guard.timing()
-    return RunResult(reason, detail, metrics, None if timing is None else timing.to_dict())
+    return RunResult(reason, detail, metrics, None if timing is None else timing.to_dict(), guard.stop_result)

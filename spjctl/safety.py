@@ -331,6 +331,11 @@ class Supervisor:
         return self.rate.stats() if self.rate is not None else None
 
     @property
+    def stop_result(self) -> dict[str, Any]:
+        """How the Stop went (``stop_delivered``, ``stop_error``, ...), as in the safety_stop event."""
+        return dict(self._stop_result)
+
+    @property
     def stop_sent(self) -> bool:
         return self._stop_sent
 
