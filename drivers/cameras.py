@@ -74,13 +74,21 @@ def reprojection_error(points_o: Array, uv: Array, K: Array, cMo: Array, dist: A
         proj, _ = cv2.projectPoints(points_o, cv2.Rodrigues(R)[0], t, K, dist)
         d = proj.reshape(-1, 2) - uv
         return float(np.sqrt(np.max(np.sum(d * d, axis=1))))
-    X = points_o @ R.T + t
-    z = X[:, 2]
-    if not np.all(z > 0.0):
-        return math.inf  # a pose that puts a point behind the camera explains no image
-    du = K[0, 0] * X[:, 0] / z + K[0, 1] * X[:, 1] / z + K[0, 2] - uv[:, 0]
-    dv = K[1, 1] * X[:, 1] / z + K[1, 2] - uv[:, 1]
-    return float(np.sqrt(np.max(du * du + dv * dv)))
+    # Pin-hole, on Python floats: 4 points cost less than NumPy's per-call overhead (on the hot path).
+    (r0, r1, r2), (r3, r4, r5), (r6, r7, r8) = R.tolist()
+    tx, ty, tz = t.tolist()
+    fx, sk, cx = K[0].tolist()
+    fy, cy = float(K[1, 1]), float(K[1, 2])
+    worst = 0.0
+    for (px, py, pz), (u, v) in zip(points_o.tolist(), uv.tolist(), strict=True):
+        z = r6 * px + r7 * py + r8 * pz + tz
+        if not z > 0.0:
+            return math.inf  # a pose that puts a point behind the camera explains no image
+        x = (r0 * px + r1 * py + r2 * pz + tx) / z
+        y = (r3 * px + r4 * py + r5 * pz + ty) / z
+        du, dv = fx * x + sk * y + cx - u, fy * y + cy - v
+        worst = max(worst, du * du + dv * dv)
+    return math.sqrt(worst)
 
 
 def solve_pnp(
