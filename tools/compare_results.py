@@ -19,8 +19,15 @@ from collections import Counter
 ABS = {"final_translation_mm": 1e-9, "final_rotation_deg": 1e-9, "final_error_norm": 1e-15, "retreat_mm": 1e-9,
        "advance_mm": 1e-9, "max_qdot_cmd": 1e-15, "max_qdot_cmd_signed": 1e-15, "peak_energy_cmd": 1e-30,
        "peak_energy": 1e-30, "max_qdot_applied": 1e-15}
-#: Episodes whose outcome round-off decides (named by the vectorized executor): reported apart.
-EQUILIBRIA = ("esm_0_180", "mjp_0_180", "jpc_current_0_180", "jpc_desired_0_180", "mesm_0_180")
+#: Laws for which an exact 180 deg pure rotation is an equilibrium that round-off decides (the
+#: executors name these episodes; see spjctl.experiments.executors.vectorized.equilibrium_note).
+EQUILIBRIUM_LAWS = {"esm", "mjp", "jpc_current", "jpc_desired", "mesm"}
+
+
+def at_equilibrium(row: dict[str, str]) -> bool:
+    roll = _num(row.get("scenario.roll_deg") or row.get("x") or "")
+    tilt = _num(row.get("scenario.tilt_deg") or "0") or 0.0
+    return row.get("law") in EQUILIBRIUM_LAWS and roll is not None and abs(roll) % 360 == 180.0 and tilt == 0.0
 
 
 def _num(v: str) -> float | None:
@@ -54,7 +61,7 @@ def main() -> int:
             u, v = x[col], y.get(col, "")
             if u == v:
                 continue
-            if x["id"] in EQUILIBRIA:
+            if at_equilibrium(x):
                 eq += 1
                 continue
             if col == "detail" and u.startswith("|e|_2 = ") and v.startswith("|e|_2 = "):
