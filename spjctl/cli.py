@@ -374,22 +374,50 @@ def replay(
 
 @app.command()
 def golden(
+    logs: Annotated[
+        list[Path] | None, typer.Argument(help="logs or folders of logs to replay (default: logs/golden/)")
+    ] = None,
     rerecord: Annotated[bool, typer.Option("--rerecord", help="re-record every golden log (intended change)")] = False,
+    tolerance: Annotated[float | None, typer.Option(help="max |Δq̇| (rad/s); default 1e-9")] = None,
+    allow_partial: Annotated[bool, typer.Option("--allow-partial", help="replay what damaged logs hold")] = False,
 ) -> None:
-    """Replay the golden logs in logs/golden/ (or re-record them deliberately)."""
+    """Replay the golden logs in logs/golden/, or your own logs and folders (any driver, sim or real:
+    open loop from the recorded observations); or re-record logs/golden/ deliberately."""
     from spjctl import golden as g
     from spjctl.record import LogError
+    from spjctl.replay import check_tolerance
 
+    tol = g.GOLDEN_TOLERANCE if tolerance is None else tolerance
+    try:
+        check_tolerance(tol)
+    except ValueError as exc:
+        raise fail_input(str(exc)) from None
+    if logs and rerecord:
+        raise fail_input("--rerecord re-records logs/golden/ from configs/golden/; it takes no LOG arguments")
+    if logs:
+        items = []
+        for p in logs:
+            if p.is_dir():
+                found = sorted(p.rglob("*.mcap"))
+                if not found:
+                    raise fail_input(f"{p}: no .mcap logs in this folder")
+                items += [g.Golden(str(f.relative_to(p)), Path(), f) for f in found]
+            elif p.exists():
+                items.append(g.Golden(p.name, Path(), p))
+            else:
+                raise fail_input(f"{p}: no such log or folder")
+    else:
+        items = g.goldens()
     t = Table(title="golden logs")
     for col in ("name", "steps" if not rerecord else "outcome", "max |Δq̇|", "status"):
         t.add_column(col)
     failed = False
-    for item in g.goldens():
+    for item in items:
         if rerecord:
             t.add_row(item.name, g.rerecord(item), "", f"wrote {item.log.name}")
             continue
         try:
-            r = g.check(item)
+            r = g.check(item, tol, allow_partial)
         except LogError as exc:  # missing, damaged, truncated, unfinished or short
             failed = True
             t.add_row(item.name, "-", "-", f"[red]{exc}[/]")

@@ -43,5 +43,5 @@ def rerecord(g: Golden) -> str:
     return result.reason
 
 
-def check(g: Golden, tolerance: float = GOLDEN_TOLERANCE) -> ReplayReport:
-    return replay(g.log, tolerance)
+def check(g: Golden, tolerance: float = GOLDEN_TOLERANCE, allow_partial: bool = False) -> ReplayReport:
+    return replay(g.log, tolerance, allow_partial)

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from spjctl import __version__
 from spjctl.cli import app
-from spjctl.config import RunConfig, validate
+from spjctl.config import RunConfig, load_config, validate
 
 runner = CliRunner()
 
@@ -46,3 +46,25 @@ def test_run_and_info_json(tmp_path: Path) -> None:
     n = doc["metrics"]["iterations"]
     assert info["complete"] and info["topics"]["/spjctl/observation"] == n and info["schema_version"] == 2
     assert info["outcome"]["metrics"] == doc["metrics"] and info["problems"] == []
+
+
+def test_golden_on_the_users_own_logs(tmp_path: Path) -> None:
+    """`spjctl golden DIR|LOG...` (issue 11.7): any logs replay open loop from their observations."""
+    from spjctl.episode import run_episode
+
+    d = tmp_path / "lab"
+    for name, sets in (("a.mcap", []), ("sub/b.mcap", ["controller.gain.lam0=4.0"]),
+                       ("kortex.mcap", ["driver=kortex-fake", "loop.max_iterations=30"])):
+        cfg = load_config(None, sets) if sets else load_config(None)
+        run_episode(cfg, d / name)
+    r = runner.invoke(app, ["golden", str(d)])
+    assert r.exit_code == 0, r.output
+    assert "a.mcap" in r.stdout and "kortex.mcap" in r.stdout and "ok" in r.stdout
+    raw = (d / "a.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(raw[: len(raw) // 2])
+    r = runner.invoke(app, ["golden", str(d / "a.mcap"), str(tmp_path / "cut.mcap")])
+    assert r.exit_code == 1 and "partial log" in " ".join(r.stdout.split())
+    assert runner.invoke(app, ["golden", str(tmp_path / "cut.mcap"), "--allow-partial"]).exit_code == 0
+    assert runner.invoke(app, ["golden", str(tmp_path / "none")]).exit_code == 2
+    assert runner.invoke(app, ["golden", str(d), "--rerecord"]).exit_code == 2
+    assert runner.invoke(app, ["golden", str(d), "--tolerance", "nan"]).exit_code == 2
