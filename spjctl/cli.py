@@ -53,7 +53,7 @@ def _main(
 app.add_typer(config_app, name="config")
 
 console = Console()
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True)  # an error is one line, however narrow the terminal
 
 EXIT_FAIL, EXIT_INPUT, EXIT_INTERRUPT = 1, 2, 130
 

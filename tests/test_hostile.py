@@ -450,3 +450,39 @@ def test_password_is_never_written_to_a_log_or_shown_by_info(tmp_path: Path) -> 
     assert SECRET.encode() not in log.read_bytes()
     rc, out, err = invoke("info", str(log))
     assert rc == 0 and SECRET not in out + err and "**********" in out
+
+
+# == 8. Kortex-fake faults through the CLI: the fake's own journal says what reached the arm ======
+def _journal(p: Path) -> list[dict[str, Any]]:
+    import json
+
+    return [json.loads(ln) for ln in p.read_text().splitlines()] if p.exists() else []
+
+
+@pytest.mark.parametrize(("sets", "reason", "stops"), [
+    (["robot.fake.fault_at_s=1.0"], "robot_fault", 1),
+    (["robot.fake.estop_at_s=1.0"], "emergency_stop", 1),
+    (["robot.fake.delay_at_s=1.0", "robot.fake.delay_s=5.0"], "timeout", 1),
+    (["robot.fake.delay_at_s=1.0", "robot.fake.delay_s=0.07"], "deadline", 1),  # a stall under the timeout
+    (["robot.fake.drop_at_s=1.0"], "connection_lost", 0),  # nothing reaches the arm any more: the log says so
+    (["safety.position_margin_deg=60", "scenario.translation=[0.2, 0.1, 0.4]", "scenario.roll_deg=30"],
+     "joint_limit", 1),
+], ids=["fault", "estop", "timeout", "stall", "drop", "margin"])
+def test_kortex_fake_fault_via_the_cli(tmp_path: Path, sets: list[str], reason: str, stops: int) -> None:
+    from spjctl.record import T_EVENT, read_log
+
+    j, log = tmp_path / "journal.jsonl", tmp_path / "run.mcap"
+    rc, _, err = invoke("run", "--driver", "kortex-fake", "-q", "--log", str(log),
+                        "--set", f"robot.fake.journal={j}", *set_args(sets))
+    line = one_line(err)
+    assert rc == 1 and line.startswith(f"run failed: {reason} ("), line
+    recs = _journal(j)
+    calls = [r for r in recs if r["method"] in ("Stop", "SendJointSpeedsCommand")]
+    stop_at = [i for i, r in enumerate(calls) if r["method"] == "Stop"]
+    assert len(stop_at) == stops, [(r["method"], r["ok"]) for r in calls[-4:]]
+    if stops:  # a Stop reached the arm (answered, or 19 ROBOT_NOT_MOVING on a braked arm), and nothing after it
+        assert stop_at[0] == len(calls) - 1
+    data = read_log(log)
+    assert data.complete
+    ss = [e["data"] for e in data.topic(T_EVENT) if e.get("kind") == "safety_stop"]
+    assert len(ss) == 1 and ss[0]["reason"] == reason and ss[0]["stop_delivered"] is bool(stops)
