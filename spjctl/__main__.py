@@ -1,5 +1,20 @@
 """``python -m spjctl`` is the ``spjctl`` command."""
 
-from spjctl.cli import app
+from __future__ import annotations
 
-app(prog_name="spjctl")
+import sys
+
+
+def main() -> None:
+    # Ctrl-C while the CLI's imports load (over a second on a busy machine) is before any driver
+    # or log exists: say so in one line instead of a traceback from inside a library's import.
+    try:
+        from spjctl.cli import app
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted while starting; nothing was run\n")
+        sys.exit(130)
+    app(prog_name="spjctl")
+
+
+if __name__ == "__main__":
+    main()

@@ -415,7 +415,14 @@ class FakeKortexArm:
         self._journal = Path(journal) if journal else None
         if self._journal is not None:
             self._journal.parent.mkdir(parents=True, exist_ok=True)
-            self._journal.write_text("")
+            try:  # exclusive create: a journal path naming an existing file (a log, ...) never truncates it
+                with open(self._journal, "x"):
+                    pass
+            except FileExistsError:
+                raise FileExistsError(
+                    f"robot.fake.journal: {self._journal} exists (the fake never overwrites a file: "
+                    "remove it or name a new one)"
+                ) from None
 
     # -- test controls ----------------------------------------------------------------
     def fault(self) -> None:

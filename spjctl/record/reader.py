@@ -8,6 +8,8 @@ resynchronizes after a damaged record). Problems are collected as one-line strin
 
 from __future__ import annotations
 
+import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -112,7 +114,13 @@ def read_log(path: str | Path, topics: set[str] | None = None) -> LogData:
 
 def _read(p: Path, topics: set[str] | None) -> tuple[LogData, Scan]:
     try:
-        raw = p.read_bytes()
+        with open(p, "rb") as f:
+            # A device (/dev/zero, /dev/urandom) would be read until memory runs out. A pipe is
+            # read like `cat` does (`spjctl info <(...)`), a log file is a regular file.
+            mode = os.fstat(f.fileno()).st_mode
+            if not (stat.S_ISREG(mode) or stat.S_ISFIFO(mode)):
+                raise LogError(f"{p}: a device or socket, not a log file")
+            raw = f.read()
     except IsADirectoryError:
         raise LogError(f"{p}: is a folder, not a log") from None
     except OSError as exc:

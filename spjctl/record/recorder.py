@@ -21,6 +21,7 @@ import fcntl
 import math
 import os
 import signal
+import stat
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -92,7 +93,8 @@ def open_log(path: str | Path, overwrite: bool = False, unique: bool = False) ->
     n = 1
     while True:
         p = path if n == 1 else path.with_name(f"{path.stem}-{n}{path.suffix}")
-        flags = os.O_WRONLY | os.O_CREAT | (0 if overwrite and not unique else os.O_EXCL)
+        # O_NONBLOCK: an existing FIFO without a reader is refused (ENXIO) instead of hanging here.
+        flags = os.O_WRONLY | os.O_CREAT | os.O_NONBLOCK | (0 if overwrite and not unique else os.O_EXCL)
         try:
             fd = os.open(p, flags, 0o644)
         except FileExistsError:
@@ -102,6 +104,9 @@ def open_log(path: str | Path, overwrite: bool = False, unique: bool = False) ->
             raise LogExistsError(f"{p}: log exists (pass --overwrite to replace it)") from None
         except OSError as exc:
             raise LogCreateError(f"{p}: cannot create the log: {exc.strerror or exc}") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):  # --overwrite of /dev/null, a FIFO, a tty
+            os.close(fd)
+            raise LogCreateError(f"{p}: not a regular file (a device or pipe): a log is written to a file")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
