@@ -128,3 +128,27 @@ def test_ctrl_c_while_the_cli_imports_is_one_line_not_a_traceback() -> None:
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 130 and "Traceback" not in p.stderr
     assert one_line(p.stderr) == "interrupted while starting; nothing was run"
+
+
+@pytest.mark.parametrize("command", ["batch", "sweep"])
+@pytest.mark.parametrize("driver", ["kortex", "kortex-fake"])
+def test_an_experiment_on_a_real_arm_driver_is_refused_before_any_episode(
+    tmp_path: Path, command: str, driver: str
+) -> None:
+    # Before: `batch --workers 2 --set driver=kortex` built one Kortex session per worker (two
+    # controllers on one arm, each episode jumping to its own start pose); here it failed only
+    # because kortex_api is absent, with 7 lines and exit 1.
+    out = tmp_path / "out"
+    if command == "batch":
+        exp = tmp_path / "exp.yaml"
+        exp.write_text("name: e\nbase: {loop: {max_iterations: 5}}\ngrid: {scenario.roll_deg: [90, 180]}\n"
+                       "variants:\n  - {name: SPJASM, id: spjasm, set: {controller.law: spjasm}}\n")
+        args = ["batch", str(exp), "--workers", "2"]
+    else:
+        args = ["sweep", "--x", "scenario.roll_deg=90:180:2", "--y", "scenario.tilt_deg=0:10:2", "--laws", "esm"]
+    p = spjctl(*args, "--out", str(out), "--plots", "none", "--set", f"driver={driver}")
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    line = one_line(p.stderr)
+    assert line.endswith(f"driver: '{driver}' is a real arm (or stands in for one); experiments run simulator "
+                         "drivers only")
+    assert not list(out.rglob("*.mcap")) and not (out / "e" / "results.csv").exists()

@@ -209,7 +209,7 @@ def check(exp: Experiment) -> None:
 
 
 def _check_values(exp: Experiment) -> None:
-    from spjctl.driver import available_drivers
+    from spjctl.driver import available_drivers, describe_driver
 
     known = available_drivers()
     if exp.size <= VALIDATE_ALL:
@@ -227,3 +227,9 @@ def _check_values(exp: Experiment) -> None:
         cfg = validate_episode(exp, c, g, z, vi, _row_id(c, g, z))
         if cfg.driver not in known:
             raise SweepError(f"{exp.source}: driver: unknown driver {cfg.driver!r} (known: {sorted(known)})")
+        model = describe_driver(cfg)
+        if model is not None and not model.simulated:
+            # Episodes run in parallel and each starts from its own pose: on one real arm that is
+            # two controllers at once and a jump to a start the arm is not at.
+            raise SweepError(f"{exp.source}: driver: {cfg.driver!r} is a real arm (or stands in for one); "
+                             "experiments run simulator drivers only")
