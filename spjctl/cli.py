@@ -146,7 +146,7 @@ def run(
     except KeyboardInterrupt as exc:
         stop = getattr(exc, "spjctl_stop", None)
         said = "arm stopped" if stop_confirmed(stop) else unconfirmed_stop(stop)
-        err_console.print(f"[yellow]interrupted ({exc or 'SIGINT'}); {said}, log finalized[/]",
+        err_console.print(f"[yellow]interrupted ({str(exc) or 'SIGINT'}); {said}, log finalized[/]",
                           highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_INTERRUPT) from None
     except Exception as exc:
