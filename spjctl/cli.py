@@ -476,6 +476,23 @@ def plot(
 
 
 @app.command()
+def diff(
+    a: Annotated[Path, typer.Argument(help="first log (A)")],
+    b: Annotated[Path, typer.Argument(help="second log (B)")],
+    tolerance: Annotated[float, typer.Option(help="max |Δq̇| (rad/s) still counted as the same command")] = 0.0,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="also write an overlay plot PNG here")] = None,
+) -> None:
+    """Compare two logs: recorded metrics (B - A), the first step k whose commanded q̇
+    (/spjctl/command) differs by more than --tolerance, and an optional overlay plot.
+
+    Exit 0: same commands within the tolerance at every step and the same outcome; 1: they
+    differ; 2: bad input (missing, damaged or unfinished log, bad tolerance)."""
+    from spjctl.diff import diff_command
+
+    diff_command(a, b, tolerance, out)
+
+
+@app.command()
 def bench(
     json_path: Annotated[Path | None, typer.Option("--json", help="write the results (with machine info) here")] = None,
     repeat: Annotated[int, typer.Option("--repeat", "-r", min=3, help="repeats per measure (median)")] = 7,
