@@ -127,3 +127,86 @@ def test_gain_inputs() -> None:
         assert callable(g)
         assert g(e, u, 2.0) == pytest.approx(lam(x), rel=1e-12), which
     assert make_gain(ControllerConfig(law="esm", gain={"kind": "constant", "lam": 0.7}).gain) == 0.7
+
+
+# -- construction, the part Jacobian check, classic laws ------------------------------------------------
+def test_part_jacobian_joint_must_exist() -> None:
+    ok = ctrl(False, law="spjasm", part_jacobian=[{"joint": 1, "axis": "wz", "value": 1.0},
+                                                  {"joint": 6, "axis": "wz", "value": 1.0}])
+    assert ok.J_p[5, 0] == 1.0 and ok.J_p[5, 5] == 1.0 and ok.tie_joint == 0  # the first roll entry
+    with pytest.raises(ValueError) as e:
+        ctrl(False, law="spjasm", part_jacobian=[{"joint": 7, "axis": "wz", "value": 1.0}])
+    assert str(e.value) == "part_jacobian joint 7 outside 1..6"
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["reference", "fast"])
+def test_without_a_roll_entry_there_is_no_tie_break(fast: bool) -> None:
+    c = ctrl(fast, law="spjasm", part_jacobian=[{"joint": 6, "axis": "wy", "value": 1.0}])
+    assert c.tie_joint == -1
+    out = c.step(*rotated(180.0), EJE)
+    assert out.sigma == SIGMA_RFM and not out.tie_break
+    with_roll = ctrl(fast, law="spjasm").step(*rotated(180.0), EJE)
+    assert with_roll.tie_break  # the same pose with the roll entry does break the tie
+
+
+def _reversed_roll(scale: float) -> np.ndarray:
+    """eJe whose roll joint turns the camera by -scale x what the part Jacobian's entry models."""
+    c = ctrl(False, law="spjasm")
+    eJe = EJE.copy()
+    eJe[:, 5] = -scale * c.J_p[:, 5]
+    return eJe
+
+
+def test_part_jacobian_check_threshold_is_half_the_model_inclusive() -> None:
+    with pytest.raises(Exception, match="flip its sign"):
+        ctrl(False, law="spjasm").step(*rotated(120.0), _reversed_roll(0.5))  # exactly half: refused
+    c = ctrl(False, law="spjasm")
+    w_model = float(c.cVe[5] @ c.J_p[:, 5])
+    below = 0.5 * abs(w_model) * (1 - 1e-6) / abs(w_model)
+    ctrl(False, law="spjasm").step(*rotated(120.0), _reversed_roll(below))  # a weak reversal: the user's choice
+    above = 0.5 * (1 + 1e-4)
+    with pytest.raises(Exception, match="flip its sign"):
+        ctrl(False, law="spjasm").step(*rotated(120.0), _reversed_roll(above))
+
+
+def test_part_jacobian_check_on_a_joint_that_does_not_roll_the_camera() -> None:
+    out = ctrl(False, law="spjasm").step(*rotated(120.0), _reversed_roll(0.0))  # w_arm = 0: not a reversal
+    assert np.all(np.isfinite(out.qdot))
+
+
+def test_part_jacobian_is_checked_once_and_only_for_switching_laws() -> None:
+    c = ctrl(False, law="spjasm")
+    c.step(*rotated(120.0), EJE)
+    c.step(*rotated(119.0), _reversed_roll(1.0))  # checked at the first step only
+    ctrl(False, law="esm", gain={"kind": "constant", "lam": 0.5}).step(*rotated(120.0), _reversed_roll(1.0))
+
+
+def test_part_jacobian_check_on_joint_one() -> None:
+    w1 = float(ctrl(False, law="esm", gain={"kind": "constant", "lam": 0.5}).cVe[5] @ EJE[:, 0])
+    assert abs(w1) > 0.5  # joint 1 rolls the camera at q0 (the camera looks along the base axis)
+    bad = [{"joint": 1, "axis": "wz", "value": -math.copysign(1.0, w1)}]
+    with pytest.raises(Exception, match="roll entry on joint 1"):
+        ctrl(False, law="spjasm", part_jacobian=bad).step(*rotated(120.0), EJE)
+    good = [{"joint": 1, "axis": "wz", "value": math.copysign(1.0, w1)}]
+    out = ctrl(False, law="spjasm", part_jacobian=good).step(*rotated(180.0), EJE)
+    assert out.tie_break  # a roll entry on joint 1 (index 0) gets the tie break too
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["reference", "fast"])
+def test_mesm_without_a_pose_is_an_error(fast: bool) -> None:
+    s, Z, _ = rotated(30.0)
+    with pytest.raises(ValueError) as e:
+        ctrl(fast, law="mesm", gain={"kind": "constant", "lam": 0.5}).step(s, Z, None, EJE)
+    assert str(e.value) == "MESM needs a pose estimate (camera gave none)"
+
+
+def test_classic_laws_run_through_their_task() -> None:
+    from spjctl.controller import CLASSIC_LAWS
+
+    assert CLASSIC_LAWS
+    for law in sorted(CLASSIC_LAWS):
+        c = ctrl(False, law=law, gain={"kind": "constant", "lam": 0.5})
+        assert c.classic is not None
+        out = c.step(*rotated(30.0), EJE)
+        assert out.qdot.shape == (6,) and np.all(np.isfinite(out.qdot)) and np.any(out.qdot), law
+    assert ctrl(False, law="esm", gain={"kind": "constant", "lam": 0.5}).classic is None
