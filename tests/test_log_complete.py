@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import dataclasses
+import io
 import itertools
 import json
 from pathlib import Path
@@ -199,3 +200,60 @@ def test_chunk_times_are_their_messages_first_and_last(tmp_path: Path, writer: s
         # and, over the file, in time order: each chunk starts no earlier than the previous ended
         for a, b in itertools.pairwise(chunks):
             assert b.message_start_time >= a.message_end_time
+
+
+# -- partial() and recover() on hand-made files ------------------------------------------------------
+def test_partial_says_why_in_one_line(tmp_path: Path) -> None:
+    from spjctl.record import LogData
+
+    p = tmp_path / "x.mcap"
+    assert LogData(p, problems=["a"]).partial() == "a"
+    assert LogData(p, problems=["a", "b"]).partial() == "a (and 1 more problem(s))"
+    assert LogData(p, problems=["a", "b", "c"], complete=True).partial() == "a (and 2 more problem(s))"
+    assert LogData(p).partial() == f"{p}: file was not finalized (no footer)"
+    assert LogData(p, complete=True).partial() == f"{p}: no end event: the run's end was not recorded"
+
+    def ended(n_obs: int, data: Any) -> LogData:
+        return LogData(p, complete=True, messages={"/spjctl/observation": [{}] * n_obs,
+                                                   "/spjctl/events": [{"kind": "end", "data": data}]})
+
+    assert ended(3, {"metrics": {"iterations": 5}}).partial() == (
+        f"{p}: ends before its recorded iteration count (3 observations, 5 iterations)")
+    assert ended(5, {"metrics": {"iterations": 5}}).partial() is None
+    assert ended(0, {"metrics": {}}).partial() is None and ended(0, None).partial() is None
+
+
+def test_recover_any_mcap_into_a_new_directory(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    from spjctl.record import recover
+
+    src = tmp_path / "any.mcap"
+    with open(src, "wb") as f:
+        w = Writer(f)
+        w.start(profile="x", library="test")
+        sid = w.register_schema("S", "jsonschema", b"{}")
+        typed = w.register_channel("/typed", "json", sid)
+        bare = w.register_channel("/bare", "json", 0)  # a channel without a schema
+        for i in range(5):
+            w.add_message(typed, i, b'{"i": %d}' % i, i)
+            w.add_message(bare, i, b"{}", i)
+        w.add_metadata("m", {"k": "v"})
+        w.finish()
+    dst = tmp_path / "new" / "dir" / "out.mcap"
+    rep = recover(src, dst)
+    assert rep.written == 10 and rep.dropped_orphans == 0 and rep.unverified == 0
+    with open(dst, "rb") as f:
+        r = make_reader(f)
+        header, summary = r.get_header(), r.get_summary()
+        assert header.profile == "" and header.library.endswith("(recovered)")
+        assert summary is not None and summary.statistics.message_count == 10
+        chans = {c.topic: c for c in summary.channels.values()}
+        assert chans["/bare"].schema_id == 0
+        assert summary.schemas[chans["/typed"].schema_id].name == "S"
+        assert [dict(m.metadata) for m in r.iter_metadata()] == [{"k": "v"}]
+    from mcap.records import DataEnd
+    from mcap.stream_reader import StreamReader
+
+    (end,) = [x for x in StreamReader(io.BytesIO(dst.read_bytes())).records if isinstance(x, DataEnd)]
+    assert end.data_section_crc != 0  # data CRCs are written: a later flipped byte is detected

@@ -197,6 +197,21 @@ def _mutmut(work: Path, *args: str) -> str:
     ).stdout
 
 
+def _diffs(work: Path, names: list[str]) -> dict[str, str]:
+    """The diff of each mutant, from one mutmut process (``mutmut show`` is one process each)."""
+    code = (
+        "import json, sys\n"
+        "from mutmut.__main__ import find_mutant, get_diff_for_mutant\n"
+        "out = {}\n"
+        "for n in json.load(sys.stdin):\n"
+        "    out[n] = get_diff_for_mutant(n, path=find_mutant(n).path)\n"
+        "print(json.dumps(out))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], cwd=work, input=json.dumps(names), check=True,
+                       capture_output=True, text=True)
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
 def _function_of(mutant: str) -> str:
     return re.sub(r"__mutmut_\d+$", "", mutant)
 
@@ -218,8 +233,9 @@ def collect(module: str, work: Path) -> Result:
         if sep and name:
             res.status[name] = status
     known = _load_equivalent()
+    diffs = _diffs(work, res.survivors)
     for m in res.survivors:
-        diff = _mutmut(work, "show", m)
+        diff = diffs[m]
         plus = [ln for ln in diff.splitlines() if ln.startswith("+") and not ln.startswith("+++")]
         minus = [ln for ln in diff.splitlines() if ln.startswith("-") and not ln.startswith("---")]
         fn = _function_of(m)
@@ -298,7 +314,8 @@ def main(argv: list[str] | None = None) -> int:
         if a.rescan:
             work = SCRATCH / (m if a.at is None else f"{m}@{a.at}")
             res = collect(m, work)
-            res.seconds = json.loads((work / "result.json").read_text()).get("seconds", 0.0)
+            saved = work / "result.json"
+            res.seconds = json.loads(saved.read_text()).get("seconds", 0.0) if saved.exists() else 0.0
             report(res, work / "report.md")
         else:
             res = run(m, a.jobs, a.profile, a.at)
