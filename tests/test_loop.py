@@ -417,3 +417,26 @@ def test_interrupted_names_the_signal(message: str, detail: str) -> None:
     d.close()
     end = sink.kinds("end")[0]
     assert (end["reason"], end["detail"]) == ("interrupted", detail) and d.stops == 1
+
+
+def test_settled_from_the_first_step_when_the_run_starts_at_the_goal() -> None:
+    from spjctl.loop import settle_threshold
+
+    sets = ("camera.noise_px=1.0", "scenario.roll_deg=0", "loop.settle_iterations=5", "loop.max_iterations=100")
+    res, sink, d = run(*sets)
+    settle = settle_threshold(load_config(None, list(sets)), d.info.feature_noise)
+    below = [e < settle for e in sink.err]
+    first = next(i for i in range(4, len(below)) if all(below[i - 4 : i + 1]))
+    assert res.reason == "settled" and first == len(below) - 1 == 4  # below the floor from k = 0
+    assert res.detail.endswith("(since k = 0)")
+
+
+def test_without_a_true_pose_the_metrics_use_the_estimate() -> None:
+    def no_truth(k: int, o: Observation) -> Observation:
+        return dataclasses.replace(o, cMo_true=None)
+
+    res, sink, _ = run("scenario.roll_deg=30", "loop.threshold=1e-3", fault=no_truth)
+    assert res.converged
+    last = sink.records[-1].obs
+    assert res.metrics.final_translation_mm == pytest.approx(
+        float(np.linalg.norm(last.cMo[:3, 3] - np.array([0.0, 0.0, 1.0])) * 1e3), rel=1e-12)

@@ -357,7 +357,7 @@ def test_non_finite_joint_position_stops() -> None:
     o.q[1] = np.nan
     with pytest.raises(SafetyStop) as e:
         g.limit(np.zeros(3), o)
-    assert e.value.reason == "nan"
+    assert (e.value.reason, e.value.detail) == ("nan", "non-finite command or joint position")
     o = obs([0, 0, 0], Z=-0.5)
     with pytest.raises(SafetyStop) as e:
         g.limit(np.zeros(3), o)
@@ -460,16 +460,17 @@ def test_feedback_bound_follows_the_commands_in_effect() -> None:
 def test_feedback_jump_names_the_worst_joint() -> None:
     g, _, _ = make()
     g.check_feedback(reading(0.0, [0.0, 0.0, 0.0]), 4)
-    # joint 1 is 2x its bound, joint 3 is 3x its bound (bounds 3 x 1.0 x dt + tol and 3 x 2.0 x dt + tol)
+    # joint 1 is 3x its bound, joint 3 2x its (bounds 3 x 1.0 x dt + tol and 3 x 2.0 x dt + tol): joint 1
+    # is the worse by ratio though joint 3 moved farther
     b1, b3 = 3.0 * 1.0 * DT + TOL, 3.0 * 2.0 * DT + TOL
     with pytest.raises(SafetyStop) as e:
-        g.check_feedback(reading(DT, [2 * b1, 0.0, 3 * b3]), 4)
-    assert e.value.detail.startswith("joint 3 moved")
+        g.check_feedback(reading(DT, [3 * b1, 0.0, 2 * b3]), 4)
+    assert e.value.detail.startswith("joint 1 moved")
 
 
 @pytest.mark.parametrize(
     ("s", "Z", "got"),
-    [((3, 2), (4,), 3), ((4, 2), (3,), 4), ((6,), (4,), 6), ((5, 2), None, 5)],
+    [((3, 2), (4,), 3), ((4, 2), (3,), 4), ((6,), (4,), 6), ((5, 2), None, 5), ((2, 2, 2), (4,), 8)],
 )
 def test_a_valid_measurement_must_have_every_point(s: tuple[int, ...], Z: tuple[int, ...] | None, got: int) -> None:
     g, _, _ = make()
@@ -505,6 +506,22 @@ def test_a_stop_that_fails_then_succeeds_is_retried_and_logged() -> None:
     assert ss["stop_delivered"] is True and ss["stop_attempts"] == 3 and ss["stop_retried"] is True
     assert ss["stop_error"] == "RuntimeError: attempt 2"  # the last failure
     assert ss["stop_errors"] == ["RuntimeError: attempt 1", "RuntimeError: attempt 2"]
+
+
+def test_a_stop_that_works_the_second_time_was_retried() -> None:
+    g, arm, sink = make()
+    real, failed = arm.stop, []
+
+    def once() -> None:
+        real()
+        if not failed:
+            failed.append(1)
+            raise RuntimeError("busy")
+
+    arm.stop = once  # type: ignore[method-assign]
+    g.stop("converged", "done")
+    ss = sink.one("safety_stop")
+    assert ss["stop_attempts"] == 2 and ss["stop_retried"] is True and ss["stop_delivered"] is True
 
 
 def test_a_first_time_stop_is_not_retried_and_long_errors_are_cut() -> None:

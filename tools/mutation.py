@@ -176,14 +176,14 @@ def _patch_profile(profile: str) -> None:
     file_mutation.mutation_operators = ops
 
 
-def _run_mutmut(work: Path, jobs: int, profile: str) -> None:
+def _run_mutmut(work: Path, jobs: int, profile: str, names: list[str] | None = None) -> None:
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONHASHSEED="0")
     code = (
         f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import mutation; "
         f"mutation._patch_profile({profile!r}); from mutmut.__main__ import cli; "
-        f"sys.argv = ['mutmut', 'run', '--max-children', '{jobs}']; cli()"
+        f"sys.argv = ['mutmut', 'run', '--max-children', '{jobs}', *{names or []!r}]; cli()"
     )
-    log = work / "mutmut-run.log"
+    log = work / ("mutmut-run.log" if names is None else "mutmut-retest.log")
     with open(log, "w") as f:
         p = subprocess.run([sys.executable, "-c", code], cwd=work, env=env, stdout=f, stderr=subprocess.STDOUT)
     if p.returncode != 0:
@@ -281,12 +281,57 @@ def run(module: str, jobs: int, profile: str, commit: str | None) -> Result:
     _run_mutmut(work, jobs, profile)
     res = collect(module, work)
     res.seconds = time.monotonic() - t0
+    save(res, work)
+    return res
+
+
+def retest(module: str, jobs: int, profile: str) -> Result:
+    """Run the last run's survivors again against the work tree's current tests (the sources must
+    not have changed since that run: the mutants are those of the scratch copy)."""
+    work = SCRATCH / module
+    survivors = [k for k, v in json.loads((work / "result.json").read_text())["status"].items()
+                 if v in ("survived", "no tests")]
+    for t in (ROOT / "tests").glob("*.py"):
+        shutil.copy2(t, work / "tests" / t.name)
+    if survivors:
+        _run_mutmut(work, jobs, profile, survivors)
+    res = collect(module, work)
+    res.seconds = json.loads((work / "result.json").read_text()).get("seconds", 0.0)
+    save(res, work)
+    return res
+
+
+def save(res: Result, work: Path) -> None:
     report(res, work / "report.md")
     (work / "result.json").write_text(
         json.dumps({"status": res.status, "diffs": res.diffs, "equivalent": res.equivalent, "timing": res.timing,
                     "seconds": res.seconds}, indent=1, ensure_ascii=False)
     )
-    return res
+
+
+def markdown(modules: list[str]) -> str:
+    """The survivors of the last run of each module, for docs/TESTING.md."""
+    out: list[str] = []
+    for m in modules:
+        saved = json.loads((SCRATCH / m / "result.json").read_text())
+        status, diffs = saved["status"], saved["diffs"]
+        eq, timing = saved.get("equivalent", {}), saved.get("timing", {})
+        surv = [k for k, v in status.items() if v in ("survived", "no tests")]
+        open_ = [k for k in surv if k not in eq and k not in timing]
+        out += [f"#### {m}", ""]
+        for title, names, why in (("equivalent", list(eq), eq), ("timing-only", list(timing), timing)):
+            if names:
+                out += [f"{title} ({len(names)}):", ""]
+                out += [f"- `{n.split('.', 2)[-1]}` `{diffs[n][1]}` — {why[n]}" for n in names]
+                out.append("")
+        if open_:
+            no_tests = sum(1 for k in open_ if status[k] == "no tests")
+            out += [f"<details><summary>not killed, not equivalent ({len(open_)}; {no_tests} in code no mapped "
+                    "test runs)</summary>", ""]
+            out += [f"- `{n.split('.', 2)[-1]}` `{diffs[n][1]}`" + (" (no tests)" if status[n] == "no tests" else "")
+                    for n in open_]
+            out += ["", "</details>", ""]
+    return "\n".join(out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -299,7 +344,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--at", metavar="COMMIT", help="mutate that commit (its code and tests) instead of the work tree")
     ap.add_argument("--rescan", action="store_true", help="re-read .mutation/<module>/ (after editing the "
                     "equivalent list) without running again")
+    ap.add_argument("--retest", action="store_true", help="run the last run's survivors again with the current tests")
+    ap.add_argument("--markdown", action="store_true", help="print the survivors of the last runs as markdown")
     a = ap.parse_args(argv)
+    if a.markdown:
+        print(markdown(list(MODULES) if a.all else a.modules))
+        return 0
     if a.list:
         for name, (mutate, tests) in MODULES.items():
             print(f"{name:11s} {' '.join(mutate)}\n{'':11s} tests: {' '.join(tests)}")
@@ -311,12 +361,14 @@ def main(argv: list[str] | None = None) -> int:
     total_n = total_k = total_e = total_t = 0
     unexplained = 0
     for m in mods:
-        if a.rescan:
+        if a.retest:
+            res = retest(m, a.jobs, a.profile)
+        elif a.rescan:
             work = SCRATCH / (m if a.at is None else f"{m}@{a.at}")
             res = collect(m, work)
             saved = work / "result.json"
             res.seconds = json.loads(saved.read_text()).get("seconds", 0.0) if saved.exists() else 0.0
-            report(res, work / "report.md")
+            save(res, work)
         else:
             res = run(m, a.jobs, a.profile, a.at)
         total_n += len(res.status)
