@@ -56,7 +56,8 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
     "replay": (["spjctl/replay.py"], ["tests/test_recording.py", "tests/test_log_complete.py"]),
     "kortex": (
         ["drivers/kortex.py", "drivers/kortex/adapter.py", "drivers/kortex/transport.py"],
-        ["tests/test_kortex.py", "tests/test_kortex_fake.py", "tests/test_joint_limits.py"],
+        ["tests/test_kortex.py", "tests/test_kortex_fake.py", "tests/test_joint_limits.py",
+         "tests/test_kortex_vision.py", "tests/test_gen3.py"],
     ),
 }
 
