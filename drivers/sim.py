@@ -186,6 +186,8 @@ class SimDriver:
             kinematics=model.chain,
             feature_noise=self.inject.feature_noise(self._noise_px(cfg)),
             injected=self.inject.injected,
+            urdf=urdf_text(model),  # the committed file's text (checked just below)
+            intrinsics=(intr.px, intr.py, intr.u0, intr.v0, intr.width, intr.height),
         )
         self.arm = PyBulletArm(_checked_urdf(model))
         self.q = q0

@@ -64,6 +64,12 @@ class DriverInfo:
     feature_noise: float | None = None
     #: Errors a simulation study injected (drivers.inject), recorded in the log; None = none.
     injected: dict[str, Any] | None = None
+    #: URDF text of the arm (links named as the log's /tf frames; a ``camera`` link at eMc), for
+    #: the viewer's 3D panel (/robot_description); None = none known.
+    urdf: str | None = None
+    #: Pinhole intrinsics (px, py, u0, v0, width, height) of the camera, for the viewer
+    #: (foxglove.CameraCalibration: the frustum, the pixels of s*); None = unknown.
+    intrinsics: tuple[float, float, float, float, int, int] | None = None
 
 
 @dataclass

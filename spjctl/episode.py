@@ -58,6 +58,7 @@ def run_episode(
     on_iteration: Callable[[int, float], None] | None = None,
     tap: Callable[[Sink | None], Sink] | None = None,
     overwrite: bool = False,
+    live: tuple[str, int] | None = None,
 ) -> tuple[RunResult, Path | None]:
     """Run one episode; record it to ``log_path`` (default: ``record.dir``) when enabled.
 
@@ -67,6 +68,10 @@ def run_episode(
     The log file is created and locked before the driver is built (an existing explicit log
     is refused unless ``overwrite``: :class:`spjctl.record.LogExistsError`; a default name
     is made unique). A log that fails mid-run ends the run as ``record_failed``.
+
+    ``live`` (host, port): the writer also serves the run on a Foxglove WebSocket server
+    (:mod:`spjctl.record.live`). A run on a wall clock (a real arm, ``loop.realtime``) logs
+    wall-clock times, so its log lines up with other recordings.
     """
     if not cfg.record.enabled:
         driver = make_driver(cfg)
@@ -86,7 +91,8 @@ def run_episode(
         os.close(fd)
         raise
     try:
-        rec = McapRecorder(path, cfg, driver.info, lock_fd=fd)
+        wall = bool(getattr(getattr(driver, "clock", None), "realtime", False)) or cfg.loop.realtime
+        rec = McapRecorder(path, cfg, driver.info, lock_fd=fd, wall_clock=wall, live=live)
         result: RunResult | None = None
         try:
             with rec:

@@ -22,7 +22,20 @@ from mcap.writer import Writer
 
 from spjctl.config import load_config
 from spjctl.episode import run_episode
-from spjctl.record import SCHEMAS, T_CMD, T_CTRL, T_EVENT, T_IMAGE, T_OBS, T_TF
+from spjctl.record import (
+    SCHEMAS,
+    T_ANNOT,
+    T_CALIB,
+    T_CMD,
+    T_CTRL,
+    T_EVENT,
+    T_IMAGE,
+    T_LOG,
+    T_OBS,
+    T_SCENE,
+    T_TF,
+    T_URDF,
+)
 
 HERE = Path(__file__).parent / "foxglove_decode"
 V1_LOG = Path(__file__).parent / "data" / "v1_spjasm_180.mcap"
@@ -76,6 +89,8 @@ def _assert_per_iteration(ch: dict[str, int], n_obs: int) -> None:
     assert ch[T_OBS] == ch[T_CTRL] == ch[T_CMD] == n_obs > 0
     assert ch[T_EVENT] >= 1  # at least safety_stop and end
     assert ch[T_TF] == n_obs
+    assert ch[T_LOG] == ch[T_EVENT]  # every event is a foxglove.Log line too
+    assert ch[T_URDF] == ch[T_SCENE] == 1 and ch[T_CALIB] >= 1
 
 
 def test_default_run_decodes(decoder: Path, tmp_path: Path) -> None:
@@ -91,7 +106,8 @@ def test_rendered_camera_run_decodes_images_too(decoder: Path, tmp_path: Path) -
     _, log = _run(tmp_path, "rendered.mcap", "camera.kind=rendered", "loop.max_iterations=12", "record.image_every=3")
     ch = decoded(decoder, log)
     _assert_per_iteration(ch, 12)
-    assert ch[T_IMAGE] == 4  # k = 0, 3, 6, 9
+    assert ch[T_IMAGE] == ch[T_ANNOT] == 4  # k = 0, 3, 6, 9
+    assert ch[T_CALIB] == 1 + 4  # at the start (the 3D frustum) and with every frame
 
 
 def test_kortex_fake_run_decodes(decoder: Path, tmp_path: Path) -> None:
@@ -99,6 +115,7 @@ def test_kortex_fake_run_decodes(decoder: Path, tmp_path: Path) -> None:
     ch = decoded(decoder, log)
     assert ch[T_OBS] == ch[T_CTRL] == ch[T_CMD] == 15
     assert ch[T_EVENT] >= 3  # safety_stop, timing (a driver clock), end
+    assert ch[T_LOG] == ch[T_EVENT]
 
 
 def test_the_decoder_rejects_a_version_1_log_with_its_union_types(decoder: Path) -> None:
@@ -140,7 +157,7 @@ def test_foxglove_channels_carry_the_official_schema_files(decoder: Path) -> Non
     """The vendored files are byte-for-byte the JSON of @foxglove/schemas (the decoder checks
     the channels; this checks the files against the package in the lock file)."""
     env = {**os.environ, "NODE_PATH": str(decoder / "node_modules")}
-    for topic in (T_TF, T_IMAGE):
+    for topic in (T_TF, T_IMAGE, T_CALIB, T_ANNOT, T_SCENE, T_LOG):
         name = SCHEMAS[topic][0].removeprefix("foxglove.")
         js = subprocess.run(
             ["node", "-e", f"process.stdout.write(JSON.stringify(require('@foxglove/schemas/jsonschema').{name}))"],

@@ -79,6 +79,7 @@ import numpy as np
 
 from drivers.kortex.transport import KortexApi, arm_state_name, load_kortex_api, sub_code_name
 from drivers.models import RobotModel, get_model
+from drivers.urdf_gen import urdf_text
 from spjctl.config import ConfigError, RunConfig
 from spjctl.driver import DriverInfo, DriverModel, Observation, described_by
 from spjctl.geometry import inv_h
@@ -417,6 +418,7 @@ class KortexDriver:
             roll_joint=model.roll_joint,
             kinematics=model.chain,
             simulated=False,
+            urdf=urdf_text(model),  # the viewer's 3D arm (/robot_description, link transforms)
         )
         self._hw_qdot_max = hw.copy()
         target = Target(cfg)

@@ -38,6 +38,7 @@ from spjctl.record.writer import (
     _all_finite,
     _flat,
     _image_payload,
+    _jpeg,
     _LogWriter,
     _pack,
     _unpack,
@@ -116,6 +117,10 @@ def open_log(path: str | Path, overwrite: bool = False, unique: bool = False) ->
         return fd, p
 
 
+class LiveServerError(OSError):
+    """The live WebSocket server could not start (address in use, not allowed...)."""
+
+
 class McapRecorder:
     """Sink that writes one run to an MCAP file; a context manager that always finalizes.
 
@@ -131,6 +136,7 @@ class McapRecorder:
     CLOSE_TIMEOUT_S = 60.0
     SYNC_TIMEOUT_S = 10.0  # a safety_stop waits this long, at most, to be on disk
     MAX_PENDING = 256  # iterations queued at most (memory; a drain costs less per iteration in bulk)
+    LIVE_PERIOD_S = 0.1  # with --live: a viewer sees the run 10 times a second
 
     def __init__(
         self,
@@ -140,6 +146,8 @@ class McapRecorder:
         *,
         overwrite: bool = True,
         lock_fd: int | None = None,
+        wall_clock: bool = False,
+        live: tuple[str, int] | None = None,
     ) -> None:
         if lock_fd is None:
             lock_fd, path = open_log(path, overwrite=overwrite)
@@ -174,6 +182,16 @@ class McapRecorder:
             meta["driver_info"]["kinematics"] = orjson.dumps(chain_to_dict(info.kinematics)).decode()
         if info.injected is not None:  # the errors of a simulation study, as drawn
             meta["driver_info"]["injected"] = orjson.dumps(info.injected).decode()
+        from spjctl.target import Target
+
+        # What the viewer draws (issue 11.3), for the writer's side only (not metadata).
+        viz = {
+            "urdf": info.urdf,
+            "intrinsics": None if info.intrinsics is None else list(info.intrinsics),
+            "s_star": _flat(info.s_star if info.s_star is not None else Target(cfg).s_star).tolist(),
+            "half_size": cfg.target.half_size,
+            "live": live,
+        }
         self._failed: str | None = None
         self._raised = False
         self._closed = False
@@ -181,21 +199,28 @@ class McapRecorder:
             self._proc = _writer_process() if getattr(cfg.record, "writer", "inline") == "process" else None
             self._lw: _LogWriter | None = None
             if self._proc is None:
-                self._lw = _LogWriter(self.path, self.law, meta)
+                self._lw = _LogWriter(self.path, self.law, meta, viz)
             else:
                 with self._proc.lock:
                     self._rid = self._proc.next_id
                     self._proc.next_id += 1
                 with _signals_held():
-                    self._proc.send(("o", self._rid, str(self.path), self.law, meta))
+                    self._proc.send(("o", self._rid, str(self.path), self.law, meta, viz))
+                if live is not None:  # the server must be up (or its error known) before the run
+                    self._sync()
+                    if self._failed is not None:
+                        raise LiveServerError(self._failed)
         except BaseException:
             self._release()
             raise
+        self._wall_clock = wall_clock
         self._last_flush = time.monotonic()
         self._t = 0.0
         self._t_sent: float | None = None  # run time of the last drain (first iteration's at first)
         self._w_sent = self._last_flush  # wall time of the last drain
         self._send_period = self.flush_period / 2
+        if live is not None:  # a viewer sees the run LIVE_PERIOD_S after it happens, at most
+            self._send_period = min(self._send_period, self.LIVE_PERIOD_S)
         self._target_M: np.ndarray | None = None
         self._pending: list[IterationRecord] = []
 
@@ -227,6 +252,8 @@ class McapRecorder:
         self._t = t
         if self._t_sent is None:
             self._t_sent = t
+            if self._wall_clock:  # log times on the wall clock: wall ns at run time 0
+                self._drain(("w", time.time_ns() - _ns(t)))
         self._pending.append(rec)
         if rec.obs.image is not None:
             self._drain()  # frames are large: do not hold them
@@ -255,7 +282,8 @@ class McapRecorder:
             fMo = self._target_M = obs.fMo_true
         image = None
         if obs.image is not None and self.image_every and rec.k % self.image_every == 0:
-            image = _image_payload(obs.t, obs.image, obs.corners_px)
+            jpg = _jpeg(obs.image)
+            image = None if jpg is None else (jpg, obs.corners_px)
         if out is None:
             head = (rec.k, obs.t, obs.valid, obs.reason, None, image)
             qdot = None

@@ -41,6 +41,14 @@ T_OBS, T_CTRL, T_CMD, T_EVENT, T_TF, T_IMAGE = (
     "/tf",
     "/camera/image",
 )
+#: Issue 11.3: the arm, the camera and the events as Foxglove's panels show them.
+T_URDF, T_CALIB, T_ANNOT, T_SCENE, T_LOG = (
+    "/robot_description",
+    "/camera/calibration",
+    "/camera/annotations",
+    "/target/scene",
+    "/spjctl/log",
+)
 
 
 def _official(name: str) -> dict[str, Any]:
@@ -168,6 +176,16 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     T_TF: ("foxglove.FrameTransforms", _official("FrameTransforms")),
     T_IMAGE: ("foxglove.CompressedImage", _official("CompressedImage")),
+    # The schema name is what Foxglove's / Lichtblick's 3D panel looks for to load a URDF layer
+    # from a topic (Urdfs.ts: URDF_TOPIC_SCHEMAS); the URDF is the message's "data".
+    T_URDF: (
+        "std_msgs/String",
+        {"type": "object", "properties": {"data": {"type": "string", "description": "URDF XML of the robot"}}},
+    ),
+    T_CALIB: ("foxglove.CameraCalibration", _official("CameraCalibration")),
+    T_ANNOT: ("foxglove.ImageAnnotations", _official("ImageAnnotations")),
+    T_SCENE: ("foxglove.SceneUpdate", _official("SceneUpdate")),
+    T_LOG: ("foxglove.Log", _official("Log")),
 }
 
 

@@ -19,18 +19,49 @@ from typing import Any
 import numpy as np
 
 from spjctl.geometry import quaternion_from_matrix
-from spjctl.record.schemas import SCHEMAS, T_CMD, T_CTRL, T_IMAGE, T_OBS, T_TF, _dumps, _ns, clean
+from spjctl.record.schemas import (
+    SCHEMAS,
+    T_ANNOT,
+    T_CALIB,
+    T_CMD,
+    T_CTRL,
+    T_EVENT,
+    T_IMAGE,
+    T_LOG,
+    T_OBS,
+    T_SCENE,
+    T_TF,
+    T_URDF,
+    _dumps,
+    _ns,
+    clean,
+)
+from spjctl.record.urdf import joint_transforms, parse_urdf
 
 
-def _tf(ns: int, parent: str, child: str, m: np.ndarray) -> dict[str, Any]:
+def _stamp(ns: int) -> dict[str, int]:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _tf(stamp: dict[str, int], parent: str, child: str, m: np.ndarray) -> dict[str, Any]:
     """One foxglove FrameTransform from a homogeneous transform, ``m`` flat (16,) row-major."""
     qx, qy, qz, qw = quaternion_from_matrix(m.reshape(4, 4)[:3, :3])
     return {
-        "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
+        "timestamp": stamp,
         "parent_frame_id": parent,
         "child_frame_id": child,
         "translation": {"x": float(m[3]), "y": float(m[7]), "z": float(m[11])},
         "rotation": {"x": qx, "y": qy, "z": qz, "w": qw},
+    }
+
+
+def _tfq(stamp: dict[str, int], parent: str, child: str, xyz: Any, quat: Any) -> dict[str, Any]:
+    return {
+        "timestamp": stamp,
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": {"x": xyz[0], "y": xyz[1], "z": xyz[2]},
+        "rotation": {"x": quat[0], "y": quat[1], "z": quat[2], "w": quat[3]},
     }
 
 
@@ -39,26 +70,28 @@ def _flat(a: np.ndarray | None) -> Any:
     return None if a is None else a.ravel()
 
 
-def _image_payload(t: float, gray: np.ndarray, corners_px: np.ndarray | None) -> tuple[int, bytes] | None:
-    """The /camera/image message of one frame (JPEG, corners drawn); None if encoding failed."""
+def _jpeg(gray: np.ndarray) -> bytes | None:
+    """The raw frame as JPEG (nothing drawn on it: the corners, s* and the feature trails go
+    to ``/camera/annotations``, drawn by the viewer); None if encoding failed."""
     import cv2
 
-    img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR) if gray.ndim == 2 else gray.copy()
-    if corners_px is not None:
-        for i, (u, v) in enumerate(corners_px):
-            cv2.circle(img, (int(round(u)), int(round(v))), 4, (0, 0, 255), -1)
-            cv2.putText(img, str(i), (int(u) + 5, int(v) - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 255))
-    ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
-    if not ok:
+    ok, jpg = cv2.imencode(".jpg", gray, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    return jpg.tobytes() if ok else None
+
+
+def _image_message(ns: int, jpg: bytes) -> bytes:
+    return _dumps(
+        {"timestamp": _stamp(ns), "frame_id": "camera", "data": base64.b64encode(jpg).decode(), "format": "jpeg"}
+    )
+
+
+def _image_payload(t: float, gray: np.ndarray, corners_px: np.ndarray | None = None) -> tuple[int, bytes] | None:
+    """The /camera/image message of one frame (raw JPEG); None if encoding failed."""
+    jpg = _jpeg(gray)
+    if jpg is None:
         return None
     ns = _ns(t)
-    msg = {
-        "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
-        "frame_id": "camera",
-        "data": base64.b64encode(jpg.tobytes()).decode(),
-        "format": "jpeg",
-    }
-    return ns, _dumps(msg)
+    return ns, _image_message(ns, jpg)
 
 
 #: The arrays of one iteration row, in this order (flat float64, or None):
@@ -108,6 +141,114 @@ class _File:
 _HELD_FIELDS = dict.fromkeys(("sigma", "mode", "lam", "delta_deg", "err_norm", "err_inf", "cond", "rank", "tie_break"))
 
 
+_RED, _GREEN, _CYAN = (
+    {"r": 1.0, "g": 0.15, "b": 0.15, "a": 1.0},
+    {"r": 0.1, "g": 0.9, "b": 0.2, "a": 1.0},
+    {"r": 0.2, "g": 0.7, "b": 1.0, "a": 0.9},
+)
+_CLEAR = {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.0}
+
+
+class _Viz:
+    """The static facts of a run the viewer needs (URDF, intrinsics, s*, target size) and the
+    feature trails, kept on the writer's side. ``viz`` keys: urdf (text), intrinsics
+    [px, py, u0, v0, width, height], s_star (normalized, flat), half_size (m)."""
+
+    TRAIL_STEP_PX = 0.5  # a trail point is added when the feature moved this far (bounded size)
+
+    def __init__(self, viz: dict[str, Any]) -> None:
+        self.first = True
+        self.urdf: str | None = viz.get("urdf")
+        self.root, self.joints = parse_urdf(self.urdf) if self.urdf else ("", None)
+        intr = viz.get("intrinsics")
+        self.intr = None if intr is None else [float(x) for x in intr]
+        self.half_size: float | None = viz.get("half_size")
+        self.s_star_px: list[dict[str, float]] = []
+        if self.intr is not None and viz.get("s_star") is not None:
+            self.s_star_px = [self._px(x, y) for x, y in np.asarray(viz["s_star"], dtype=float).reshape(-1, 2)]
+        self.trails: list[list[dict[str, float]]] = []
+        self.target: tuple[dict[str, float], dict[str, float]] | None = None  # its last transform
+
+    def _px(self, x: float, y: float) -> dict[str, float]:
+        px, py, u0, v0 = self.intr[:4]  # type: ignore[index]
+        return {"x": px * float(x) + u0, "y": py * float(y) + v0}
+
+    def trail(self, s: np.ndarray | None) -> None:
+        if s is None or not np.isfinite(s).all():
+            return
+        pts = [self._px(x, y) for x, y in s.reshape(-1, 2)]
+        if len(self.trails) != len(pts):
+            self.trails = [[p] for p in pts]
+            return
+        for tr, p in zip(self.trails, pts, strict=True):
+            last = tr[-1]
+            if abs(p["x"] - last["x"]) + abs(p["y"] - last["y"]) >= self.TRAIL_STEP_PX:
+                tr.append(p)
+
+    def calibration(self, stamp: dict[str, int]) -> bytes:
+        px, py, u0, v0, w, h = self.intr  # type: ignore[misc]
+        return _dumps(
+            {
+                "timestamp": stamp,
+                "frame_id": "camera",
+                "width": int(w),
+                "height": int(h),
+                "distortion_model": "plumb_bob",
+                "D": [0.0, 0.0, 0.0, 0.0, 0.0],  # the pinhole model the controller uses
+                "K": [px, 0.0, u0, 0.0, py, v0, 0.0, 0.0, 1.0],
+                "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                "P": [px, 0.0, u0, 0.0, 0.0, py, v0, 0.0, 0.0, 0.0, 1.0, 0.0],
+            }
+        )
+
+    def annotations(self, stamp: dict[str, int], corners: Any) -> bytes:
+        """Detected corners (red, numbered), desired features s* (green square), the trail of
+        each feature s over the run so far (cyan), in pixels of the raw frame."""
+
+        def pts(kind: int, points: list[dict[str, float]], color: dict[str, float], thick: float) -> dict[str, Any]:
+            return {
+                "timestamp": stamp, "type": kind, "points": points, "outline_color": color, "outline_colors": [],
+                "fill_color": _CLEAR, "thickness": thick, "metadata": [],
+            }
+
+        points = [pts(3, tr, _CYAN, 1.5) for tr in self.trails if len(tr) > 1]
+        if self.s_star_px:
+            points += [pts(2, self.s_star_px, _GREEN, 1.5), pts(1, self.s_star_px, _GREEN, 6.0)]
+        texts = []
+        if corners is not None:
+            c = [{"x": float(u), "y": float(v)} for u, v in np.asarray(corners, dtype=float).reshape(-1, 2)]
+            points.append(pts(1, c, _RED, 8.0))
+            texts = [
+                {
+                    "timestamp": stamp, "position": {"x": p["x"] + 6.0, "y": p["y"] - 6.0}, "text": str(i),
+                    "font_size": 14.0, "text_color": _RED, "background_color": _CLEAR, "metadata": [],
+                }
+                for i, p in enumerate(c)
+            ]
+        return _dumps({"timestamp": stamp, "circles": [], "points": points, "texts": texts, "metadata": []})
+
+    def scene(self, stamp: dict[str, int]) -> bytes:
+        """The target: its square (a 2 mm plate in the target frame) and its 4 points."""
+        h = float(self.half_size)  # type: ignore[arg-type]
+        ident = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+        def at(x: float, y: float) -> dict[str, Any]:
+            return {"position": {"x": x, "y": y, "z": 0.0}, "orientation": ident["orientation"]}
+
+        entity = {
+            "timestamp": stamp, "frame_id": "target", "id": "target", "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": True, "metadata": [], "arrows": [], "cylinders": [], "lines": [], "triangles": [],
+            "texts": [], "models": [],
+            "cubes": [{"pose": ident, "size": {"x": 2 * h, "y": 2 * h, "z": 0.002},
+                       "color": {"r": 0.9, "g": 0.9, "b": 0.9, "a": 0.8}}],
+            "spheres": [
+                {"pose": at(x, y), "size": {"x": 0.01, "y": 0.01, "z": 0.01}, "color": _RED}
+                for x, y in ((-h, -h), (h, -h), (h, h), (-h, h))
+            ],
+        }
+        return _dumps({"deletions": [], "entities": [entity]})
+
+
 class _LogWriter:
     """The file side of a recording: the MCAP file, its channels, and the one encoding of an
     iteration row into messages. It runs in the loop's process (inline writer) or in the
@@ -119,7 +260,13 @@ class _LogWriter:
     (per channel, from 1); publish time = log time.
     """
 
-    def __init__(self, path: Path, law: str, meta: dict[str, dict[str, str]]) -> None:
+    #: Channels made at open (every log has them); the others on their first message, so a
+    #: viewer (and a live client) sees no channel that never carries anything.
+    EAGER = (T_OBS, T_CTRL, T_CMD, T_EVENT, T_TF)
+
+    def __init__(
+        self, path: Path, law: str, meta: dict[str, dict[str, str]], viz: dict[str, Any] | None = None
+    ) -> None:
         import foxglove
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
@@ -135,13 +282,28 @@ class _LogWriter:
         self._w = foxglove.open_mcap(self._f, context=self._ctx, writer_options=opts)
         self.law = law
         self._ch: dict[str, Any] = {}
-        for topic, (name, schema) in SCHEMAS.items():
-            sch = foxglove.Schema(name=name, encoding="jsonschema", data=_dumps(schema))
-            self._ch[topic] = foxglove.Channel(topic, schema=sch, message_encoding="json", context=self._ctx)
+        for topic in self.EAGER:
+            self._channel(topic)
         for name, data in meta.items():
             self._w.write_metadata(name, data)
         self.flush()
         self._done = False
+        self._off = 0  # added to every log time and stamp: wall-clock ns at run time 0 (real-time runs)
+        self._viz = _Viz(viz or {})
+        self._live: Any = None
+        live = (viz or {}).get("live")
+        if live is not None:
+            from spjctl.record.live import LiveServer
+
+            self._live = LiveServer(live[0], live[1])
+
+    def _channel(self, topic: str) -> Any:
+        import foxglove
+
+        name, schema = SCHEMAS[topic]
+        sch = foxglove.Schema(name=name, encoding="jsonschema", data=_dumps(schema))
+        ch = self._ch[topic] = foxglove.Channel(topic, schema=sch, message_encoding="json", context=self._ctx)
+        return ch
 
     def check(self) -> None:
         """Raise the I/O error the file met, if any (the SDK's log() does not raise)."""
@@ -158,7 +320,10 @@ class _LogWriter:
         self.check()
 
     def add(self, topic: str, ns: int, payload: bytes) -> None:
-        self._ch[topic].log(payload, log_time=ns)
+        ch = self._ch.get(topic)
+        (ch or self._channel(topic)).log(payload, log_time=ns)
+        if self._live is not None:
+            self._live.log(topic, ns, payload)
 
     def row(self, head: tuple[Any, ...], a: list[Any], finite: bool = False) -> None:
         """Messages of one iteration: ``head`` = (k, t, valid, reason, out, image), ``a`` the
@@ -167,7 +332,11 @@ class _LogWriter:
         ``finite``: the caller checked that every array is finite (the writer process checks
         a whole batch at once), so only None values need leaving out."""
         k, t, valid, reason, out, image = head
-        ns = _ns(t)
+        ns = _ns(t) + self._off
+        viz = self._viz
+        if viz.first:
+            viz.first = False
+            self._statics(ns, a[9] is not None)
         obs = {
             "k": k,
             "t": t,
@@ -215,19 +384,74 @@ class _LogWriter:
         self.add(T_CTRL, ns, _dumps(clean(ctrl)))
         cmd_msg = {"k": k, "t": t, "qdot_cmd": cmd, "qdot_applied": a[7]}
         self.add(T_CMD, ns, _dumps(cmd_msg if finite else clean(cmd_msg)))
-        if a[8] is not None and np.isfinite(a[8]).all():  # foxglove.FrameTransform has no "unset"
-            tfs = [_tf(ns, "world", "camera", a[8])]
+        stamp = _stamp(ns)
+        if viz.joints is not None:
+            # The arm as the URDF draws it: world -> root, then one transform per joint at q;
+            # the camera frame is the URDF's camera link (the model's eMc).
+            if np.isfinite(a[0]).all():
+                tfs = [_tfq(stamp, "world", viz.root, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))]
+                tfs += [_tfq(stamp, *jt) for jt in joint_transforms(viz.joints, a[0])]
+                if a[9] is not None and np.isfinite(a[9]).all():
+                    m = _tf(stamp, "world", "target", a[9])
+                    viz.target = (m["translation"], m["rotation"])
+                if viz.target is not None:  # every iteration: a viewer that seeks finds it anywhere
+                    tfs.append({"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "target",
+                                "translation": viz.target[0], "rotation": viz.target[1]})
+                self.add(T_TF, ns, _dumps({"transforms": tfs}))
+        elif a[8] is not None and np.isfinite(a[8]).all():  # foxglove.FrameTransform has no "unset"
+            tfs = [_tf(stamp, "world", "camera", a[8])]
             if a[9] is not None:
-                tfs.append(_tf(ns, "world", "target", a[9]))
+                tfs.append(_tf(stamp, "world", "target", a[9]))
             self.add(T_TF, ns, _dumps({"transforms": tfs}))
+        if viz.intr is not None:
+            viz.trail(a[1])
         if image is not None:
-            self.add(T_IMAGE, *image)
+            jpg, corners = image
+            self.add(T_IMAGE, ns, _image_message(ns, jpg))
+            if viz.intr is not None:
+                self.add(T_CALIB, ns, viz.calibration(stamp))
+                self.add(T_ANNOT, ns, viz.annotations(stamp, corners))
+
+    def _statics(self, ns: int, target: bool) -> None:
+        """What does not change in a run, once, at its first iteration: the URDF, the camera's
+        calibration (the 3D panel draws its frustum), the target's square."""
+        viz, stamp = self._viz, _stamp(ns)
+        if viz.urdf is not None:
+            self.add(T_URDF, ns, _dumps({"data": viz.urdf}))
+        if viz.intr is not None:
+            self.add(T_CALIB, ns, viz.calibration(stamp))
+        if target and viz.half_size is not None:
+            self.add(T_SCENE, ns, viz.scene(stamp))
+
+    def _event_log(self, ns: int, payload: bytes) -> None:
+        """The event again as a foxglove.Log line (the Log panel), level by kind."""
+        import orjson
+
+        ev = orjson.loads(payload)
+        kind, data = ev.get("kind", "?"), ev.get("data", {})
+        if kind == "mode_switch":
+            text = f"mode_switch at k={data.get('k')}: sigma {data.get('from')} -> {data.get('to')}"
+        elif kind in ("safety_stop", "end"):
+            text = f"{kind}: {data.get('reason', '?')} ({data.get('detail', '')})"
+        else:
+            text = f"{kind}: " + orjson.dumps(data).decode()
+        level = 3 if kind == "safety_stop" and data.get("reason") not in ("converged", "settled") else 2
+        if kind == "end" and data.get("reason") not in ("converged", "settled", None):
+            level = 4
+        msg = {"timestamp": _stamp(ns), "level": level, "message": text, "name": "spjctl", "file": "", "line": 0}
+        self.add(T_LOG, ns, _dumps(msg))
 
     def apply(self, op: tuple[Any, ...]) -> None:
         """A tail operation of a batch: ("m", topic, ns, payload) | ("f",) flush | ("c",) finish
         (| ("s",): the writer process answers once the batch is written)."""
         if op[0] == "m":
-            self.add(op[1], op[2], op[3])
+            ns = op[2] + self._off
+            self.add(op[1], ns, op[3])
+            if op[1] == T_EVENT:
+                self._event_log(ns, op[3])
+        elif op[0] == "w":  # a real-time run: log times on the wall clock from here on
+            self._off = int(op[1])
+            self._w.write_metadata("spjctl.log_time", {"wall_clock_offset_ns": str(self._off)})
         elif op[0] == "f":
             self.flush()
         elif op[0] == "c":
@@ -238,6 +462,8 @@ class _LogWriter:
             return
         self._done = True
         try:
+            if self._live is not None:
+                self._live.stop()
             try:
                 self._w.close()
             except RuntimeError as exc:
@@ -432,7 +658,7 @@ def _serve(rx: Any, tx: Any) -> None:
         closing = syncing = False
         try:
             if msg[0] == "o":
-                writers[rid] = _LogWriter(Path(msg[2]), msg[3], msg[4])
+                writers[rid] = _LogWriter(Path(msg[2]), msg[3], msg[4], *msg[5:])
             else:
                 _, _, heads, sizes, blob, tail = msg
                 closing = any(op[0] == "c" for op in tail)

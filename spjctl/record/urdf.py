@@ -1,0 +1,124 @@
+"""The link transforms of a URDF at joint positions q, for the log's ``/tf`` channel.
+
+Foxglove's 3D panel draws a URDF (``/robot_description``) link by link, each link in the
+frame of its own name, and places the frames by the transforms it is given: one
+``parent link -> child link`` transform per joint, ``origin . R(axis, q_j)`` for a revolute
+or continuous joint (URDF spec: the joint frame is the child link frame; ``rpy`` is fixed-axis
+roll, pitch, yaw, R = Rz(y) Ry(p) Rx(r)), ``origin`` for a fixed one. The core cannot import
+the drivers' models: the writer reads the URDF text the driver published (DriverInfo.urdf)
+with the standard library's XML parser (a URDF joint is five attributes; a URDF package
+would pull in meshes and trimesh for nothing).
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import numpy as np
+
+from spjctl.geometry import quaternion_from_matrix
+
+Quat = tuple[float, float, float, float]  # x, y, z, w
+
+
+@dataclass(frozen=True)
+class UrdfJoint:
+    name: str
+    parent: str
+    child: str
+    xyz: tuple[float, float, float]
+    quat: Quat  # of the origin's rpy
+    axis: tuple[float, float, float]  # unit
+    index: int  # into q; -1 for a fixed joint
+
+
+class UrdfError(ValueError):
+    """The URDF text cannot be read as a kinematic tree."""
+
+
+def _floats(text: str | None, default: str, what: str) -> tuple[float, float, float]:
+    try:
+        v = tuple(float(x) for x in (text or default).split())
+    except ValueError:
+        raise UrdfError(f"{what}: not 3 numbers: {text!r}") from None
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise UrdfError(f"{what}: not 3 finite numbers: {text!r}")
+    return v  # type: ignore[return-value]
+
+
+def _rpy_matrix(r: float, p: float, y: float) -> np.ndarray:
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def parse_urdf(text: str) -> tuple[str, list[UrdfJoint]]:
+    """(root link, joints in document order); movable joints take q in that order."""
+    try:
+        robot = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise UrdfError(f"not XML: {exc}") from None
+    joints: list[UrdfJoint] = []
+    n = 0
+    for j in robot.iter("joint"):
+        name = j.get("name", "?")
+        kind = j.get("type", "")
+        parent, child = j.find("parent"), j.find("child")
+        if parent is None or child is None or not parent.get("link") or not child.get("link"):
+            raise UrdfError(f"joint {name}: no parent or child link")
+        origin = j.find("origin")
+        xyz = _floats(origin.get("xyz") if origin is not None else None, "0 0 0", f"joint {name} origin xyz")
+        rpy = _floats(origin.get("rpy") if origin is not None else None, "0 0 0", f"joint {name} origin rpy")
+        if kind in ("revolute", "continuous"):
+            ax_el = j.find("axis")
+            ax = np.array(_floats(ax_el.get("xyz") if ax_el is not None else None, "1 0 0", f"joint {name} axis"))
+            norm = float(np.linalg.norm(ax))
+            if norm == 0.0:
+                raise UrdfError(f"joint {name}: zero axis")
+            axis = tuple(float(a) for a in ax / norm)
+            index = n
+            n += 1
+        elif kind == "fixed":
+            axis, index = (0.0, 0.0, 1.0), -1
+        else:
+            raise UrdfError(f"joint {name}: type {kind!r} is not revolute, continuous or fixed")
+        quat = quaternion_from_matrix(_rpy_matrix(*rpy))
+        joints.append(UrdfJoint(name, parent.get("link", ""), child.get("link", ""), xyz, quat, axis, index))  # type: ignore[arg-type]
+    children = {j.child for j in joints}
+    roots = [j.parent for j in joints if j.parent not in children]
+    if not roots:
+        raise UrdfError("no root link")
+    return roots[0], joints
+
+
+def _qmul(a: Quat, b: Quat) -> Quat:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def joint_transforms(joints: list[UrdfJoint], q: np.ndarray) -> list[tuple[str, str, tuple[float, float, float], Quat]]:
+    """(parent, child, translation, rotation quaternion) of every joint at q: the pose of
+    the child link in its parent's frame (a movable joint turns after its origin, so its
+    translation is the origin's)."""
+    out = []
+    for j in joints:
+        quat = j.quat
+        if j.index >= 0:
+            h = 0.5 * float(q[j.index])
+            s = math.sin(h)
+            quat = _qmul(quat, (j.axis[0] * s, j.axis[1] * s, j.axis[2] * s, math.cos(h)))
+        out.append((j.parent, j.child, j.xyz, quat))
+    return out
