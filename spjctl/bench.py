@@ -390,11 +390,13 @@ def _writer_side_us(cfg: RunConfig, info: Any, path: Path, repeat: int) -> float
     from spjctl.record import recorder, writer
 
     rows: list[Any] = []
+    viz: list[Any] = []
 
     class Capture(recorder.McapRecorder):
         def _drain(self, *tail: tuple[Any, ...]) -> None:
             pending, self._pending = self._pending, []
             rows.extend(self._row(r) for r in pending)
+            viz[:] = [self.viz]  # what the viewer channels are built from (URDF, intrinsics, s*)
 
     drv = make_driver(cfg)
     try:
@@ -405,7 +407,7 @@ def _writer_side_us(cfg: RunConfig, info: Any, path: Path, repeat: int) -> float
     packed = writer._pack(rows)
 
     def one() -> float:
-        lw = writer._LogWriter(path, cfg.controller.law, {})
+        lw = writer._LogWriter(path, cfg.controller.law, {}, viz[0] if viz else None)
         t0 = time.perf_counter()
         finite = writer._all_finite(packed[1], packed[2])
         for head, arrays in writer._unpack(*packed):

@@ -190,8 +190,10 @@ class McapRecorder:
             "intrinsics": None if info.intrinsics is None else list(info.intrinsics),
             "s_star": _flat(info.s_star if info.s_star is not None else Target(cfg).s_star).tolist(),
             "half_size": cfg.target.half_size,
+            "trails": cfg.camera.kind != "analytic" and cfg.record.image_every > 0,
             "live": live,
         }
+        self.viz = viz
         self._failed: str | None = None
         self._raised = False
         self._closed = False

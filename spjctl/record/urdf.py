@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -122,3 +123,41 @@ def joint_transforms(joints: list[UrdfJoint], q: np.ndarray) -> list[tuple[str, 
             quat = _qmul(quat, (j.axis[0] * s, j.axis[1] * s, j.axis[2] * s, math.cos(h)))
         out.append((j.parent, j.child, j.xyz, quat))
     return out
+
+
+class LinkTransforms:
+    """:func:`joint_transforms` as FrameTransform dicts, fast enough for every iteration in
+    the writer process: the constant parts (frame names, translations, fixed joints'
+    rotations) are built once and shared; per call, one quaternion product per movable joint
+    (plain floats: for 6-7 joints, NumPy's per-call overhead costs more than the arithmetic)
+    and one dict per transform."""
+
+    def __init__(self, joints: list[UrdfJoint]) -> None:
+        self._rows: list[tuple[str, str, dict[str, float], Any]] = []
+        for j in joints:
+            t = {"x": j.xyz[0], "y": j.xyz[1], "z": j.xyz[2]}
+            if j.index >= 0:
+                self._rows.append((j.parent, j.child, t, (j.index, *j.quat, *j.axis)))
+            else:
+                rot = {"x": j.quat[0], "y": j.quat[1], "z": j.quat[2], "w": j.quat[3]}
+                self._rows.append((j.parent, j.child, t, rot))
+
+    def __call__(self, stamp: dict[str, int], q: np.ndarray) -> list[dict[str, Any]]:
+        ql = q.tolist()
+        sin, cos = math.sin, math.cos
+        out: list[dict[str, Any]] = []
+        for parent, child, t, r in self._rows:
+            if r.__class__ is tuple:
+                i, ax, ay, az, aw, ux, uy, uz = r
+                h = 0.5 * ql[i]
+                s, c = sin(h), cos(h)
+                bx, by, bz = ux * s, uy * s, uz * s
+                r = {
+                    "x": aw * bx + ax * c + ay * bz - az * by,
+                    "y": aw * by - ax * bz + ay * c + az * bx,
+                    "z": aw * bz + ax * by - ay * bx + az * c,
+                    "w": aw * c - ax * bx - ay * by - az * bz,
+                }
+            out.append({"timestamp": stamp, "parent_frame_id": parent, "child_frame_id": child, "translation": t,
+                        "rotation": r})
+        return out

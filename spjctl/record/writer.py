@@ -36,7 +36,7 @@ from spjctl.record.schemas import (
     _ns,
     clean,
 )
-from spjctl.record.urdf import joint_transforms, parse_urdf
+from spjctl.record.urdf import LinkTransforms, parse_urdf
 
 
 def _stamp(ns: int) -> dict[str, int]:
@@ -160,6 +160,8 @@ class _Viz:
         self.first = True
         self.urdf: str | None = viz.get("urdf")
         self.root, self.joints = parse_urdf(self.urdf) if self.urdf else ("", None)
+        self.links = LinkTransforms(self.joints) if self.joints is not None else None
+        self.trails_on = bool(viz.get("trails", True))  # only a camera with frames shows them
         intr = viz.get("intrinsics")
         self.intr = None if intr is None else [float(x) for x in intr]
         self.half_size: float | None = viz.get("half_size")
@@ -390,7 +392,7 @@ class _LogWriter:
             # the camera frame is the URDF's camera link (the model's eMc).
             if np.isfinite(a[0]).all():
                 tfs = [_tfq(stamp, "world", viz.root, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))]
-                tfs += [_tfq(stamp, *jt) for jt in joint_transforms(viz.joints, a[0])]
+                tfs += viz.links(stamp, a[0])
                 if a[9] is not None and np.isfinite(a[9]).all():
                     m = _tf(stamp, "world", "target", a[9])
                     viz.target = (m["translation"], m["rotation"])
@@ -403,7 +405,7 @@ class _LogWriter:
             if a[9] is not None:
                 tfs.append(_tf(stamp, "world", "target", a[9]))
             self.add(T_TF, ns, _dumps({"transforms": tfs}))
-        if viz.intr is not None:
+        if viz.trails_on and viz.intr is not None:
             viz.trail(a[1])
         if image is not None:
             jpg, corners = image
