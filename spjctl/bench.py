@@ -63,7 +63,7 @@ STEP_LAWS: list[tuple[str, list[str], int | None]] = [
 
 ROBOTS = (("viper850", "viper850-sim"), ("jaco2", "jaco2-sim"))
 
-SECTIONS = ("steps", "pinv", "loop", "rendered", "episode", "recording", "replay", "batch", "engine")
+SECTIONS = ("steps", "pinv", "loop", "rendered", "episode", "recording", "live", "replay", "batch", "engine")
 
 
 # -- timing ------------------------------------------------------------------------------------
@@ -645,6 +645,7 @@ def run_bench(
         "rendered": lambda: bench_rendered(repeat),
         "episode": lambda: bench_episode(repeat),
         "recording": lambda: bench_recording(repeat),
+        "live": lambda: _bench_live(repeat),
         "replay": lambda: bench_replay(max(3, repeat // 2)),
         "batch": lambda: bench_batch(batch_episodes, workers),
         "engine": lambda: _bench_engine(max(3, repeat // 2)),
@@ -658,6 +659,12 @@ def run_bench(
     if hasattr(os, "getloadavg"):
         result["machine"]["load_average_end"] = list(os.getloadavg())
     return result
+
+
+def _bench_live(repeat: int) -> dict[str, Any]:
+    from spjctl.bench_live import bench_live
+
+    return bench_live(repeat)
 
 
 def _fmt(v: float | None, spec: str = ".3g") -> str:
@@ -758,6 +765,14 @@ def render(result: dict[str, Any]) -> list[Any]:
             w_us, it_us = rc["writer_process_us"], rc["iteration_null_us"]
             t.add_row("  writer process per iteration (foxglove-sdk MCAP writer)", f"{w_us:.0f} µs",
                       f"< {it_us:.0f} µs, keeps up {_mark(w_us < it_us)}")
+    if "live" in result:  # spjctl.bench_live: --live, a subscribed WebSocket client vs none
+        lv = result["live"]
+        t.add_row(
+            "live: iteration with a WebSocket client vs none",
+            f"{lv['iteration_client_us']:.0f} vs {lv['iteration_no_client_us']:.0f} µs "
+            f"(Δ {lv['client_cost_us']:+.0f} µs = {100 * lv['client_cost_fraction']:+.1f} %)",
+            f"{lv['client_messages']} messages received",
+        )
     if "replay" in result:
         rp = result["replay"]
         t.add_row("replay (incl. reading the log)", f"{rp['iterations_per_s']:.0f} it/s", "")

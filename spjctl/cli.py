@@ -22,7 +22,33 @@ from rich.table import Table
 
 from spjctl.config import ConfigError, RunConfig, clip, config_to_dict, load_config
 
-app = typer.Typer(
+
+def live_default_value(argv: list[str]) -> list[str]:
+    """``--live`` takes an optional HOST:PORT (typer has no optional option values): a
+    ``--live`` not followed by a value with a ``:`` gets the default address inserted."""
+    from spjctl.record.live import DEFAULT_HOST, DEFAULT_PORT
+
+    out: list[str] = []
+    for i, tok in enumerate(argv):
+        out.append(tok)
+        if tok == "--live":
+            nxt = argv[i + 1] if i + 1 < len(argv) else None
+            if nxt is None or nxt.startswith("-") or ":" not in nxt:
+                out.append(f"{DEFAULT_HOST}:{DEFAULT_PORT}")
+        if tok == "--":
+            out.extend(argv[i + 1 :])
+            break
+    return out
+
+
+class _App(typer.Typer):
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        if not args and "args" not in kwargs:  # the command line (entry point, python -m spjctl)
+            kwargs["args"] = live_default_value(sys.argv[1:])
+        return super().__call__(*args, **kwargs)
+
+
+app = _App(
     help=(
         "Switched Part Jacobian adaptive visual servoing (SPJASM): run, record, replay.\n\n"
         "Exit codes: 0 success (a run converged, a replay matched); 1 a run ended with a named failure, "
@@ -119,6 +145,15 @@ def run(
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the --log file if it exists")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
     json_: Annotated[bool, typer.Option("--json", help="Print the outcome and metrics as one JSON object")] = False,
+    live: Annotated[
+        str | None,
+        typer.Option(
+            "--live",
+            metavar="[HOST:PORT]",
+            help="also stream the run to Foxglove (WebSocket, foxglove.sdk.v1; default 127.0.0.1:8765); "
+            "a simulator then runs in real time (--set loop.realtime=false to not)",
+        ),
+    ] = None,
 ) -> None:
     """Run the servo loop on a driver and record it to MCAP."""
     from spjctl.driver import UnknownDriverError
@@ -133,10 +168,30 @@ def run(
         extra.append("record.enabled=false")
     if dry_run:
         extra.append("dry_run=true")
+    address = None
+    if live is not None:
+        from spjctl.record.live import LiveAddressError, check_address, parse_address
+
+        if no_record:
+            raise fail_input("--live streams what is recorded: it cannot go with --no-record")
+        try:
+            address = parse_address(live)
+            check_address(*address, "--live")
+        except LiveAddressError as exc:
+            raise fail_input(str(exc)) from None
+        set_ = ["loop.realtime=true", *(set_ or [])]  # watchable; a --set of the user's wins
     cfg = resolve_config(config, set_, extra)
+    if address is not None:
+        err_console.print(
+            f"live: ws://{address[0]}:{address[1]} (Foxglove: Open connection -> Foxglove WebSocket)", highlight=False
+        )
+    from spjctl.record.recorder import LiveServerError
+
     try:
         with terminate_as_interrupt():
-            result, path = run_episode(cfg, log, overwrite=overwrite)
+            result, path = run_episode(cfg, log, overwrite=overwrite, live=address)
+    except LiveServerError as exc:
+        raise fail_input(str(exc)) from None
     except (LogExistsError, LogBusyError, LogCreateError) as exc:
         raise fail_input(str(exc)) from None
     except UnknownDriverError as exc:
@@ -334,8 +389,21 @@ def replay(
     allow_partial: Annotated[
         bool, typer.Option("--allow-partial", help="replay what a damaged, truncated or unfinished log holds")
     ] = False,
+    live: Annotated[
+        str | None,
+        typer.Option(
+            "--live",
+            metavar="[HOST:PORT]",
+            help="play the log to Foxglove (WebSocket, default 127.0.0.1:8765) at its recorded rate instead",
+        ),
+    ] = None,
+    speed: Annotated[float, typer.Option("--speed", help="with --live: playback rate (2 = twice as fast)")] = 1.0,
 ) -> None:
-    """Recompute every recorded command from the log's own config and compare."""
+    """Recompute every recorded command from the log's own config and compare (or, with
+    --live, play it to Foxglove)."""
+    if live is not None:
+        _replay_live(log, live, speed)
+        return
     from spjctl.config import ConfigError as CfgErr
     from spjctl.record import LogError, PartialLogError
     from spjctl.replay import check_tolerance, resim
@@ -370,6 +438,31 @@ def replay(
     if not r.ok:
         err_console.print(f"[red]mismatch: first at step {r.first_mismatch}[/]")
         raise typer.Exit(EXIT_FAIL)
+
+
+def _replay_live(log: Path, live: str, speed: float) -> None:
+    from spjctl.record import LogError, read_log
+    from spjctl.record.live import LiveAddressError, check_address, parse_address, play
+
+    try:
+        if not (math.isfinite(speed) and speed > 0):
+            raise LiveAddressError(f"--speed {speed:g}: must be a finite number > 0")
+        address = parse_address(live)
+        data = read_log(log)
+        if data.problems:  # play only what is intact: a damaged log is recovered first
+            raise LogError(f"{data.problems[0]} (spjctl recover {log} FIXED.mcap, then play FIXED.mcap)")
+        check_address(*address, "--live")
+    except (LiveAddressError, LogError) as exc:
+        raise fail_input(str(exc)) from None
+    err_console.print(f"live: ws://{address[0]}:{address[1]} playing {log} at {speed:g}x", highlight=False)
+    try:
+        n = play(log, *address, speed)
+    except OSError as exc:
+        raise fail_input(str(exc)) from None
+    except KeyboardInterrupt:
+        err_console.print("[yellow]interrupted[/]")
+        raise typer.Exit(EXIT_INTERRUPT) from None
+    console.print(f"played {n} messages of {log}")
 
 
 @app.command()
@@ -498,7 +591,7 @@ def bench(
     repeat: Annotated[int, typer.Option("--repeat", "-r", min=3, help="repeats per measure (median)")] = 7,
     only: Annotated[
         str | None,
-        typer.Option("--only", help="sections: steps,pinv,loop,rendered,episode,recording,replay,batch,engine"),
+        typer.Option("--only", help="sections: steps,pinv,loop,rendered,episode,recording,live,replay,batch,engine"),
     ] = None,
     batch_episodes: Annotated[int, typer.Option("--batch-episodes", min=1)] = 16,
     workers: Annotated[int | None, typer.Option("--workers", "-j", help="batch processes (default: all cores)")] = None,

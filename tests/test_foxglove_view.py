@@ -150,6 +150,8 @@ def test_a_real_time_run_logs_wall_clock_times(tmp_path: Path) -> None:
     msgs = _messages(log)
     times = [t for t, _ in msgs[T_OBS]]
     assert before <= times[0] and times[-1] <= after
+    # every message, the events before the first iteration too
+    assert all(before <= t <= after for topic in msgs.values() for t, _ in topic)
     # log time - run time is one offset for every message; the messages keep run time t
     offsets = {t - round(o["t"] * 1e9) for t, o in msgs[T_OBS]}
     assert len(offsets) == 1

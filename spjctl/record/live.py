@@ -125,8 +125,10 @@ class LiveServer:
 
     def stop(self) -> None:
         self._latch()
-        time.sleep(self.LINGER_S)
-        self._latch()
+        end = time.monotonic() + self.LINGER_S
+        while time.monotonic() < end:  # a client subscribing now still gets each topic's last
+            time.sleep(0.02)
+            self._latch()
         self.server.stop()
 
 

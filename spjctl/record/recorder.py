@@ -252,10 +252,10 @@ class McapRecorder:
             return
         t = rec.obs.t
         self._t = t
+        if self._wall_clock:
+            self._wall(t)
         if self._t_sent is None:
             self._t_sent = t
-            if self._wall_clock:  # log times on the wall clock: wall ns at run time 0
-                self._drain(("w", time.time_ns() - _ns(t)))
         self._pending.append(rec)
         if rec.obs.image is not None:
             self._drain()  # frames are large: do not hold them
@@ -273,6 +273,12 @@ class McapRecorder:
             self._t_sent, self._w_sent = t, now
         if self._failed is not None:
             self._raise_once()
+
+    def _wall(self, t: float) -> None:
+        """A run on a wall clock: before its first message, tell the writer the wall-clock ns
+        at run time 0 (every log time and stamp is shifted by it)."""
+        self._wall_clock = False
+        self._drain(("w", time.time_ns() - _ns(t)))
 
     def _row(self, rec: IterationRecord) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
         """The numbers of one record, and what only this side can decide: whether the
@@ -362,6 +368,8 @@ class McapRecorder:
         """Record an event; a failure is kept for the next ``iteration()`` or ``close()``
         (events come from the loop's stop path, which must not be interrupted)."""
         t = t if math.isfinite(t) else self._t
+        if self._wall_clock:
+            self._wall(t)
         op = ("m", T_EVENT, _ns(t), _dumps(clean({"t": t, "kind": kind, "data": data})))
         if kind == "safety_stop":  # the arm was stopped: make the reason durable at once
             self._drain(op, ("f",))
