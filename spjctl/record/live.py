@@ -71,7 +71,13 @@ class LiveServer:
 
     LINGER_S = 0.3  # at stop: let the last messages (the end event) reach the clients
 
-    def __init__(self, host: str, port: int, schemas: dict[str, tuple[str, dict[str, Any]]] | None = None) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        schemas: dict[str, tuple[str, dict[str, Any]]] | None = None,
+        eager: tuple[str, ...] = (),
+    ) -> None:
         import foxglove
 
         from spjctl.record.schemas import SCHEMAS, _dumps
@@ -96,6 +102,8 @@ class LiveServer:
         except Exception as exc:  # the SDK's error for a port in use, a bad host...
             raise OSError(f"live server at {host}:{port} did not start: {exc}") from None
         self.port = self.server.port
+        for topic in eager:  # advertised from the start: a client can subscribe before the run's first message
+            self._channel(topic)
 
     def _channel(self, topic: str, name: str | None = None, schema: bytes | None = None) -> Any:
         import foxglove
@@ -107,11 +115,11 @@ class LiveServer:
         return ch
 
     def log(self, topic: str, ns: int, payload: bytes) -> None:
+        if self._resend:  # first: a topic subscribed before this message gets it once
+            self._latch()
         ch = self._ch.get(topic) or self._channel(topic)
         self._last[topic] = (ns, payload)
         ch.log(payload, log_time=ns)
-        if self._resend:
-            self._latch()
 
     def _latch(self) -> None:
         """Send the latest message of each topic a client subscribed to since the last call

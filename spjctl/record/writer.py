@@ -297,7 +297,7 @@ class _LogWriter:
         if live is not None:
             from spjctl.record.live import LiveServer
 
-            self._live = LiveServer(live[0], live[1])
+            self._live = LiveServer(live[0], live[1], eager=self.EAGER)
 
     def _channel(self, topic: str) -> Any:
         import foxglove
