@@ -662,9 +662,9 @@ def run_bench(
 
 
 def _bench_live(repeat: int) -> dict[str, Any]:
-    from spjctl.bench_live import bench_live
+    from spjctl.bench_live import ITERATIONS, bench_live
 
-    return bench_live(repeat)
+    return bench_live(repeat, _episode_cfg([f"loop.max_iterations={ITERATIONS}", "loop.threshold=1e-300"]))
 
 
 def _fmt(v: float | None, spec: str = ".3g") -> str:

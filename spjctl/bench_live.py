@@ -9,105 +9,102 @@ process, which also serves the WebSocket (the loop's process only hands it its r
 
 from __future__ import annotations
 
-import asyncio
-import json
 import socket
 import statistics
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
+from spjctl.config import RunConfig
+
 ITERATIONS = 1500
 
 
+_CLIENT = r"""
+import asyncio, json, sys, websockets
+
+async def main(port):
+    n = 0
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+        try:
+            async for m in ws:
+                if isinstance(m, str):
+                    msg = json.loads(m)
+                    if msg["op"] == "advertise":
+                        subs = [{"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                        print("ready", flush=True)
+                else:
+                    n += 1
+        except websockets.ConnectionClosed:
+            pass
+    print(n, flush=True)
+
+asyncio.run(main(int(sys.argv[1])))
+"""
+
+
 class _Client:
-    """A websockets client on its own thread that (re)connects to the port, subscribes to
-    every channel and reads everything; ``ready`` is set once subscribed to a server."""
+    """A websockets client in its own process (in this one it would take the GIL from the
+    loop it measures): connects, subscribes to every channel, reads everything until the
+    server goes away, then prints how many messages it got."""
 
     def __init__(self, port: int) -> None:
-        self.port = port
-        self.ready = threading.Event()
-        self.want = threading.Event()  # connect only while set (the runs without a client)
-        self.messages = 0
-        self._stop = False
-        self._thread = threading.Thread(target=lambda: asyncio.run(self._run()), daemon=True)
-        self._thread.start()
+        import subprocess
+        import sys
 
-    async def _run(self) -> None:
-        import websockets
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _CLIENT, str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        line = self.proc.stdout.readline() if self.proc.stdout else ""
+        if line.strip() != "ready":
+            self.proc.kill()
+            raise RuntimeError(f"the bench's WebSocket client did not subscribe: {self.proc.stderr.read()[-300:]}")
 
-        while not self._stop:
-            if not self.want.is_set():
-                await asyncio.sleep(0.005)
-                continue
-            try:
-                async with websockets.connect(
-                    f"ws://127.0.0.1:{self.port}", subprotocols=["foxglove.sdk.v1"], open_timeout=1
-                ) as ws:
-                    async for m in ws:
-                        if isinstance(m, str):
-                            msg = json.loads(m)
-                            if msg["op"] == "advertise":
-                                subs = [{"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]
-                                await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-                                self.ready.set()
-                        else:
-                            self.messages += 1
-            except Exception:  # the server of the last run went away: wait for the next
-                await asyncio.sleep(0.01)
-
-    def stop(self) -> None:
-        self._stop = True
+    def messages(self) -> int:
+        out, _ = self.proc.communicate(timeout=30)
+        return int(out.split()[-1])
 
 
-def bench_live(repeat: int) -> dict[str, Any]:
-    from spjctl.bench import _episode_cfg
+def bench_live(repeat: int, cfg: RunConfig) -> dict[str, Any]:
+    """``cfg``: the 180 deg case of spjctl.bench, held for :data:`ITERATIONS` (the caller's)."""
     from spjctl.driver import make_driver
     from spjctl.loop import run_loop
     from spjctl.record import McapRecorder
 
-    cfg = _episode_cfg([f"loop.max_iterations={ITERATIONS}", "loop.threshold=1e-300"])
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    client: _Client | None = None
     with tempfile.TemporaryDirectory() as tmp:
         n_run = [0]
+        received = [0]
 
         def one(with_client: bool) -> float:
             n_run[0] += 1
             drv = make_driver(cfg)
-            if client is not None:
-                client.ready.clear()
-                (client.want.set if with_client else client.want.clear)()
             rec = McapRecorder(Path(tmp) / f"live{n_run[0]}.mcap", cfg, drv.info, live=("127.0.0.1", port))
+            client = None
             try:
-                if with_client:
-                    assert client is not None
-                    if not client.ready.wait(10):
-                        raise RuntimeError("the bench's WebSocket client did not connect")
+                if with_client:  # the server is up once the recorder is: connect, subscribe, then run
+                    client = _Client(port)
                 t0 = time.perf_counter()
                 res = run_loop(cfg, drv, rec)
                 dt = time.perf_counter() - t0
             finally:
                 rec.close()
                 drv.close()
+                if client is not None:
+                    received[0] += client.messages()
             return dt / res.metrics.iterations
 
         one(False)
-        client = _Client(port)
         alone, watched, diffs = [], [], []
-        try:
-            for _ in range(max(repeat, 5)):
-                a, b, c = one(False), one(True), one(False)
-                alone.append((a + c) / 2)
-                watched.append(b)
-                diffs.append(b - (a + c) / 2)
-        finally:
-            client.stop()
-        received = client.messages
+        for _ in range(max(repeat, 5)):
+            a, b, c = one(False), one(True), one(False)
+            alone.append((a + c) / 2)
+            watched.append(b)
+            diffs.append(b - (a + c) / 2)
     med = statistics.median(alone)
     return {
         "iterations_per_run": ITERATIONS,
@@ -115,6 +112,6 @@ def bench_live(repeat: int) -> dict[str, Any]:
         "iteration_client_us": statistics.median(watched) * 1e6,
         "client_cost_us": statistics.median(diffs) * 1e6,
         "client_cost_fraction": statistics.median(diffs) / med,
-        "client_messages": received,
+        "client_messages": received[0],
         "pairs": len(diffs),
     }
