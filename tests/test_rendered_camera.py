@@ -267,7 +267,9 @@ def test_viper850_180_converges_rendered_as_analytic() -> None:
 # -- the log --------------------------------------------------------------------------------
 
 
-def test_logged_frames_are_jpeg_with_the_detected_corners_drawn(tmp_path: Path) -> None:
+def test_logged_frames_are_raw_jpeg_and_the_detected_corners_annotations(tmp_path: Path) -> None:
+    """Issue 11.3: the frame is kept raw (nothing burnt in); the detected corners go to
+    /camera/annotations at their pixels, drawn by the viewer."""
     cfg = load_config(JACO, ["loop.max_iterations=11", "record.image_every=5"])
     drv = make_driver(cfg)
     log = tmp_path / "run.mcap"
@@ -284,15 +286,16 @@ def test_logged_frames_are_jpeg_with_the_detected_corners_drawn(tmp_path: Path) 
             run_loop(cfg, drv, rec)
     finally:
         drv.close()
-    frames = read_log(log).topic(T_IMAGE)
-    assert len(frames) == 3  # k = 0, 5, 10
-    for msg, c in zip(frames, corners, strict=True):
+    data = read_log(log)
+    frames, annots = data.topic(T_IMAGE), data.topic("/camera/annotations")
+    assert len(frames) == len(annots) == 3  # k = 0, 5, 10
+    for msg, a, c in zip(frames, annots, corners, strict=True):
         assert msg["format"] == "jpeg"
-        img = cv2.imdecode(np.frombuffer(base64.b64decode(msg["data"]), np.uint8), cv2.IMREAD_COLOR)
-        assert img.shape == (480, 640, 3)
-        for u, v in c:  # a red dot on every corner (BGR)
-            b, g, r = img[int(round(v)), int(round(u))].astype(int)
-            assert r > 180 and g < 90 and b < 90
+        img = cv2.imdecode(np.frombuffer(base64.b64decode(msg["data"]), np.uint8), cv2.IMREAD_UNCHANGED)
+        assert img.shape == (480, 640)  # the raw grey frame: no colour drawn on it
+        red = [p for p in a["points"] if p["type"] == 1 and p["outline_color"]["r"] == 1.0]
+        assert len(red) == 1
+        np.testing.assert_allclose([(p["x"], p["y"]) for p in red[0]["points"]], c, atol=1e-9)
 
 
 # -- config and speed -------------------------------------------------------------------------
