@@ -154,3 +154,14 @@ def test_users_ci_replays_their_logs_and_fails_on_a_tampered_one(logs: dict[str,
     (project / "test_mine.py").write_text("def test_logs(spjctl_replay):\n    spjctl_replay('logs/gone/')\n")
     r = _user_pytest(project)
     assert r.returncode == 1 and "logs/gone: no such log or folder" in r.stdout, r.stdout
+
+
+def test_a_shorter_run_diverges_where_it_stops(logs: dict[str, Path], tmp_path: Path) -> None:
+    """The same run with a 20-iteration budget: the same commands for k < 20, none after."""
+    from spjctl.episode import run_episode
+
+    short = tmp_path / "short.mcap"
+    run_episode(load_config(None, [*SHORT, "controller.gain.lam=0.5", "loop.max_iterations=20"]), short)
+    rep = diff_logs(logs["lam05"], short)
+    assert (rep.steps_a, rep.steps_b, rep.first_divergence, rep.max_diff) == (25, 20, 20, 0.0)
+    assert rep.delta("iterations") == -5 and not rep.identical
