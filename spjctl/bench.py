@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import gc
 import importlib
+import json
 import math
 import os
 import platform
 import statistics
 import subprocess
+import sys
 import tempfile
 import time
 import timeit
@@ -43,6 +45,7 @@ TARGETS = {
     "episode_ms": 50.0,
     "recording_fraction": 0.10,
     "rendered_640_its": 20.0,
+    "loop_iteration_us": 100.0,  # issue 13.7: one 180 deg iteration, analytic camera, recording on
 }
 
 #: The laws of one control step: (label, config overrides, forced switching mode or None).
@@ -248,6 +251,7 @@ def _timed_loop(cfg: RunConfig, sink_factory: Callable[[], Any] | None = None) -
 
 def loop_breakdown(repeat: int) -> dict[str, float]:
     """Microseconds of each call one loop iteration makes, at the 180 deg start state."""
+    from spjctl.controller import SIGMA_FULL
     from spjctl.driver import make_driver
     from spjctl.laws import saturate
     from spjctl.loop import _finite, build_controller
@@ -270,6 +274,8 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
         )
         acc = MetricsAccumulator(target.cdMo, cfg.loop.coarse_threshold)
         out = fast.step(obs.s, obs.Z, obs.cMo, eJe)
+        full = build_controller(cfg, drv, target)
+        full.sigma = SIGMA_FULL  # latched: the full law at this state (half of the 180 deg run)
         qmax = drv.info.qdot_max
         q = obs.q.copy()
         zero = np.zeros_like(q)
@@ -284,6 +290,7 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
             "driver.read (float64 pose and eJe + camera + solvePnP)": drv.read,
             "driver.eJe (of the q just read)": lambda: drv.eJe(q),
             "controller.step (fast path)": lambda: fast.step(obs.s, obs.Z, obs.cMo, eJe),
+            "controller.step (fast path, full law σ = 1)": lambda: full.step(obs.s, obs.Z, obs.cMo, eJe),
             "controller.step (reference)": lambda: ref.step(obs.s, obs.Z, obs.cMo, eJe),
             "metrics.observe_pose": lambda: acc.observe_pose(obs.cMo_true),
             "metrics.step": lambda: acc.step(out.sigma, out.err_norm, out.cond, out.qdot, out.qdot, False),
@@ -291,6 +298,8 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
             "laws.saturate": lambda: saturate(out.qdot, qmax),
             "safety.limit (Supervisor)": lambda: guard.limit(out.qdot, obs),
             "safety.begin (Supervisor)": lambda: guard.begin(0),
+            "safety.check_feedback (Supervisor)": lambda: guard.check_feedback(obs, len(target.points_o)),
+            "safety.send (Supervisor, incl. driver.write)": lambda: _send_back(guard, drv, q, zero),
             "loop joint-limit look-ahead": limit_check,
             "driver.write (q + q_dot dt)": lambda: _write_back(drv, q, zero),
         }
@@ -299,32 +308,273 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
         drv.close()
 
 
+def _send_back(guard: Any, drv: Any, q: np.ndarray, zero: np.ndarray) -> None:
+    drv.q = q
+    guard.send(zero)
+
+
 def _write_back(drv: Any, q: np.ndarray, zero: np.ndarray) -> None:
     drv.q = q  # keep the simulated arm where it is (write integrates q + 0 dt)
     drv.write(zero)
 
 
-def bench_loop(repeat: int) -> dict[str, Any]:
-    """One loop iteration with the analytic camera: a whole 180 deg episode / its iterations."""
+def _loop_recording_iteration(cfg: RunConfig, path: Path, info: Any) -> float:
+    """Seconds per iteration of the 180 deg episode with the MCAP recorder on (``spjctl run``'s sink)."""
+    from spjctl.record import McapRecorder
+
+    s, n, _ = _timed_loop(cfg, lambda: McapRecorder(path, cfg, info))
+    return s / n
+
+
+def bench_loop(repeat: int, against: str | None = None) -> dict[str, Any]:
+    """One loop iteration with the analytic camera: a whole 180 deg episode / its iterations.
+
+    Measured with nothing recorded (NullSink) and with the MCAP recorder on. With ``against``
+    (a git revision) both figures are measured twice, in two worker processes, one running
+    this tree's code and one REV's (:func:`paired_loop`), interleaved repeat by repeat.
+    """
     cfg = _episode_cfg()
+    if against is not None:
+        out = paired_loop(against, repeat)
+        out["breakdown_us"] = loop_breakdown(repeat)
+        return out
     _timed_loop(cfg)  # warm-up (imports, caches)
-    per_it: list[float] = []
     iters = 0
 
     def one() -> float:
         nonlocal iters
         loop_s, iters, _ = _timed_loop(cfg)
-        per_it.append(loop_s / iters)
         return loop_s / iters
 
     stats = measure_runs(one, repeat)
+    from spjctl.driver import make_driver
+
+    drv = make_driver(cfg)
+    info = drv.info
+    drv.close()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "loop.mcap"
+        _loop_recording_iteration(cfg, path, info)  # warm-up (the writer process, encoders)
+        rec = measure_runs(lambda: _loop_recording_iteration(cfg, path, info), repeat)
     return {
         "iteration_us": stats["median"] * 1e6,
         "iteration_min_us": stats["min"] * 1e6,
+        "iteration_recording_us": rec["median"] * 1e6,
+        "iteration_recording_min_us": rec["min"] * 1e6,
         "iterations_per_episode": iters,
         "repeats": repeat,
         "breakdown_us": loop_breakdown(repeat),
     }
+
+
+# -- before/after: the same loop measurement on another revision's code -------------------------
+
+#: Run in a child process on one tree's code (PYTHONPATH = that tree); only long-stable API
+#: (load_config, make_driver, run_loop, McapRecorder) so it runs on old revisions too. Reads one
+#: command a line (null | rec | fp | quit) and answers one JSON line.
+_LOOP_WORKER = r"""
+import gc, hashlib, json, os, sys, tempfile, time
+import numpy as np
+import spjctl, drivers
+from spjctl.config import load_config
+from spjctl.driver import make_driver
+from spjctl.loop import run_loop
+from spjctl.sink import NullSink
+
+cfg = load_config(None, ["driver=viper850-sim", "record.enabled=false"])
+tmp = tempfile.mkdtemp(prefix="spjctl-bench-")
+path = os.path.join(tmp, "loop.mcap")
+
+
+class Hash(NullSink):
+    def __init__(self):
+        self.h = hashlib.sha256()
+
+    def iteration(self, rec):
+        for a in (rec.obs.q, rec.obs.s, rec.obs.Z, rec.obs.cMo, rec.eJe, rec.applied):
+            if a is not None:
+                self.h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+
+
+def episode(kind):
+    drv = make_driver(cfg)
+    sink = None
+    try:
+        if kind == "rec":
+            from spjctl.record import McapRecorder
+            sink = McapRecorder(path, cfg, drv.info)
+        elif kind == "fp":
+            sink = Hash()
+        gc.collect()
+        t0 = time.perf_counter()
+        res = run_loop(cfg, drv, sink)
+        t1 = time.perf_counter()
+    finally:
+        if sink is not None and hasattr(sink, "close"):
+            sink.close()
+        drv.close()
+    n = res.metrics.iterations
+    out = {"s_per_it": (t1 - t0) / n, "iterations": n, "reason": res.reason}
+    if kind == "fp":
+        out["fingerprint"] = sink.h.hexdigest()
+    return out
+
+
+print(json.dumps({"ready": True, "spjctl": spjctl.__file__, "drivers": drivers.__file__}), flush=True)
+for line in sys.stdin:
+    cmd = line.strip()
+    if cmd == "quit":
+        break
+    try:
+        print(json.dumps(episode(cmd)), flush=True)
+    except Exception as exc:
+        print(json.dumps({"error": f"{type(exc).__name__}: {exc}"}), flush=True)
+"""
+
+
+class BenchInputError(ValueError):
+    """Bad bench input (an unknown revision, a tree that cannot run the loop): one line, exit 2."""
+
+
+def _repo_root() -> Path:
+    return Path(__file__).resolve().parent.parent
+
+
+def revision_tree(rev: str) -> tuple[str, Path]:
+    """(full commit, a directory holding that commit's files), extracted once with ``git archive``.
+
+    An archive, not a ``git worktree``: nothing is added to the repository (the other
+    worktrees and their branches are untouched) and concurrent benches share the cache.
+    """
+    root = _repo_root()
+    try:
+        got = subprocess.run(
+            ["git", "rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}"],
+            capture_output=True, text=True, timeout=30, cwd=root,
+        )
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise BenchInputError(f"--against {rev}: git is not available ({exc})") from None
+    sha = got.stdout.strip()
+    if got.returncode != 0 or not sha:
+        raise BenchInputError(f"--against {rev}: not a commit of the repository at {root}")
+    cache = Path(tempfile.gettempdir()) / "spjctl-bench-trees"
+    tree = cache / sha
+    if (tree / ".complete").exists():
+        return sha, tree
+    cache.mkdir(parents=True, exist_ok=True)
+    part = Path(tempfile.mkdtemp(prefix=f"{sha[:12]}-", dir=cache))
+    arc = subprocess.run(["git", "archive", "--format=tar", sha], capture_output=True, cwd=root, timeout=120)
+    if arc.returncode != 0:
+        raise BenchInputError(f"--against {rev}: git archive failed: {arc.stderr.decode(errors='replace').strip()}")
+    import io
+    import tarfile
+
+    with tarfile.open(fileobj=io.BytesIO(arc.stdout)) as tar:
+        tar.extractall(part, filter="data")
+    (part / ".complete").touch()
+    try:
+        part.rename(tree)
+    except OSError:  # another bench extracted it meanwhile
+        import shutil
+
+        shutil.rmtree(part, ignore_errors=True)
+    return sha, tree
+
+
+class _LoopWorker:
+    """A child process measuring loop episodes on one tree's code (see :data:`_LOOP_WORKER`)."""
+
+    def __init__(self, tree: Path, label: str) -> None:
+        self.label = label
+        # cwd too: ``python -c`` puts the working directory before PYTHONPATH on sys.path.
+        env = {**os.environ, "PYTHONPATH": str(tree), "MPLBACKEND": "Agg"}
+        self._err = tempfile.TemporaryFile("w+")  # a file, not a pipe: a chatty child cannot block on it
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _LOOP_WORKER],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._err, text=True, env=env, cwd=tree,
+        )
+        hello = self._read()
+        where = Path(hello.get("spjctl", "")).resolve()
+        if not where.is_relative_to(tree.resolve()):
+            self.close()
+            raise BenchInputError(f"{label}: the worker imported spjctl from {where}, not from {tree}")
+
+    def _read(self) -> dict[str, Any]:
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        while line and not line.startswith("{"):  # something the tree's code printed (not ours)
+            line = self.proc.stdout.readline()
+        if not line:
+            self.proc.wait()
+            self._err.seek(0)
+            last = (self._err.read().strip().splitlines() or [f"exit status {self.proc.returncode}"])[-1]
+            raise BenchInputError(f"{self.label}: cannot run the loop bench on this tree: {last}")
+        out = json.loads(line)
+        if "error" in out:
+            raise BenchInputError(f"{self.label}: the loop bench failed on this tree: {out['error']}")
+        return out
+
+    def ask(self, cmd: str) -> dict[str, Any]:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(cmd + "\n")
+        self.proc.stdin.flush()
+        return self._read()
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                assert self.proc.stdin is not None
+                self.proc.stdin.write("quit\n")
+                self.proc.stdin.close()
+                self.proc.wait(timeout=10)
+            except (OSError, subprocess.SubprocessError):
+                self.proc.kill()
+                self.proc.wait()
+        self._err.close()
+
+
+def paired_loop(rev: str, repeat: int) -> dict[str, Any]:
+    """The loop iteration (NullSink and recording on) of this tree ("after") and of REV ("before").
+
+    Two worker processes, identical but for the code on their path; repeat by repeat each
+    measures one episode, in alternating order (ABBA), so load drifts on the shared machine hit
+    both alike. Medians of each side and the median of the per-repeat ratios after / before.
+    Also a fingerprint of every iteration's q, s, Z, cMo, eJe and command on each side: equal
+    means the two revisions ran the same numbers bit for bit.
+    """
+    sha, tree = revision_tree(rev)
+    sides = {"after": _repo_root(), "before": tree}
+    workers: dict[str, _LoopWorker] = {}
+    try:
+        for side, path in sides.items():
+            workers[side] = _LoopWorker(path, "--against " + rev if side == "before" else "this tree")
+        fps = {side: w.ask("fp") for side, w in workers.items()}
+        vals: dict[str, dict[str, list[float]]] = {k: {"null": [], "rec": []} for k in sides}
+        for kind in ("null", "rec"):
+            for w in workers.values():
+                w.ask(kind)  # warm-up (imports, caches, the writer process)
+        for i in range(repeat):
+            order = ("after", "before") if i % 2 == 0 else ("before", "after")
+            for kind in ("null", "rec"):
+                for side in order if kind == "null" else order[::-1]:
+                    vals[side][kind].append(workers[side].ask(kind)["s_per_it"])
+    finally:
+        for w in workers.values():
+            w.close()
+    out: dict[str, Any] = {"against": rev, "against_commit": sha, "repeats": repeat}
+    for kind, key in (("null", "iteration"), ("rec", "iteration_recording")):
+        a, b = vals["after"][kind], vals["before"][kind]
+        out[f"{key}_us"] = statistics.median(a) * 1e6
+        out[f"{key}_min_us"] = min(a) * 1e6
+        out[f"{key}_before_us"] = statistics.median(b) * 1e6
+        out[f"{key}_before_min_us"] = min(b) * 1e6
+        out[f"{key}_ratio"] = statistics.median(x / y for x, y in zip(a, b, strict=True))
+    out["iterations_per_episode"] = fps["after"]["iterations"]
+    out["iterations_per_episode_before"] = fps["before"]["iterations"]
+    out["fingerprint"] = fps["after"]["fingerprint"]
+    out["fingerprint_before"] = fps["before"]["fingerprint"]
+    out["same_numbers"] = fps["after"]["fingerprint"] == fps["before"]["fingerprint"]
+    return out
 
 
 def _rendered_module() -> Any | None:
@@ -630,18 +880,27 @@ def run_bench(
     batch_episodes: int = 16,
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
+    against: str | None = None,
 ) -> dict[str, Any]:
-    """Run the chosen sections; returns the JSON-able result."""
+    """Run the chosen sections; returns the JSON-able result.
+
+    ``against``: a git revision the loop section is paired with (before/after, :func:`paired_loop`).
+    """
     sections = list(sections or SECTIONS)
     unknown = [s for s in sections if s not in SECTIONS]
     if unknown:
         raise ValueError(f"unknown bench section(s) {', '.join(unknown)}; known: {', '.join(SECTIONS)}")
+    if against is not None:
+        if "loop" not in sections:
+            raise BenchInputError("--against pairs the loop section: use it with --only loop (or all sections)")
+        revision_tree(against)  # a bad revision fails here, before any section runs
     result: dict[str, Any] = {"machine": machine_info(), "visp_step_us": VISP_STEP_US, "targets": TARGETS}
-    result["settings"] = {"repeat": repeat, "sections": sections, "batch_episodes": batch_episodes}
+    result["settings"] = {"repeat": repeat, "sections": sections, "batch_episodes": batch_episodes,
+                          "against": against}
     runners: dict[str, Callable[[], Any]] = {
         "steps": lambda: bench_steps(repeat),
         "pinv": lambda: bench_pinv(repeat),
-        "loop": lambda: bench_loop(repeat),
+        "loop": lambda: bench_loop(repeat, against),
         "rendered": lambda: bench_rendered(repeat),
         "episode": lambda: bench_episode(repeat),
         "recording": lambda: bench_recording(repeat),
@@ -732,11 +991,19 @@ def render(result: dict[str, Any]) -> list[Any]:
     t.add_column("target", justify="right")
     if "loop" in result:
         lp = result["loop"]
-        t.add_row(
-            "loop iteration, analytic camera (180° run / iterations)",
-            f"{lp['iteration_us']:.0f} µs ({lp['iterations_per_episode']} it)",
-            "",
-        )
+        goal = TARGETS["loop_iteration_us"]
+        for key, what in (("iteration", "nothing recorded"), ("iteration_recording", "recording on")):
+            now = lp[f"{key}_us"]
+            value = f"{now:.0f} µs ({lp['iterations_per_episode']} it)"
+            if f"{key}_before_us" in lp:
+                value = (f"{now:.0f} µs vs {lp[f'{key}_before_us']:.0f} µs at {lp['against']} "
+                         f"(× {lp[f'{key}_ratio']:.2f})")
+            t.add_row(f"loop iteration, analytic camera, {what} (180° run / iterations)", value,
+                      f"≤ {goal:g} µs {_mark(now <= goal)}")
+        if "same_numbers" in lp:
+            same = "[green]bit-identical[/]" if lp["same_numbers"] else "[yellow]differ[/]"
+            t.add_row(f"  q, s, Z, cMo, eJe, q̇ of every iteration vs {lp['against']}",
+                      f"{same} ({lp['iterations_per_episode']} vs {lp['iterations_per_episode_before']} it)", "")
     if "rendered" in result:
         rd = result["rendered"]
         if "skipped" in rd:
@@ -792,8 +1059,10 @@ def render(result: dict[str, Any]) -> list[Any]:
         bt.add_column("µs", justify="right")
         for k, v in bd.items():
             bt.add_row(k, f"{v:.1f}")
-        parts = sum(v for k, v in bd.items() if "reference" not in k)
-        bt.add_row("[dim]sum of the parts (fast step)[/]", f"[dim]{parts:.0f}[/]")
+        # One of each call an iteration makes (RFM step; write is inside send; eJe a look-up).
+        skip = ("reference", "full law", "driver.write")
+        parts = sum(v for k, v in bd.items() if not any(x in k for x in skip))
+        bt.add_row("[dim]sum of the parts (roll-first step)[/]", f"[dim]{parts:.0f}[/]")
         bt.add_row("[dim]measured iteration[/]", f"[dim]{result['loop']['iteration_us']:.0f}[/]")
         out.append(bt)
     if "engine" in result:

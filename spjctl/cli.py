@@ -595,16 +595,24 @@ def bench(
     ] = None,
     batch_episodes: Annotated[int, typer.Option("--batch-episodes", min=1)] = 16,
     workers: Annotated[int | None, typer.Option("--workers", "-j", help="batch processes (default: all cores)")] = None,
+    against: Annotated[
+        str | None,
+        typer.Option("--against", help="git revision: the loop section measured on it too, paired (before/after)"),
+    ] = None,
 ) -> None:
     """Benchmark the control step (reference vs fast path), the loop, recording, replay and batches."""
-    from spjctl.bench import SECTIONS, render, run_bench
+    from spjctl.bench import SECTIONS, BenchInputError, render, run_bench
 
     sections = [s.strip() for s in only.split(",") if s.strip()] if only else list(SECTIONS)
     bad = [s for s in sections if s not in SECTIONS]
     if bad:
         raise fail_input(f"--only: unknown section {', '.join(bad)} (known: {', '.join(SECTIONS)})")
-    with console.status("benchmarking…") as status:
-        result = run_bench(sections, repeat, batch_episodes, workers, lambda s: status.update(f"benchmarking {s}…"))
+    try:
+        with console.status("benchmarking…") as status:
+            result = run_bench(sections, repeat, batch_episodes, workers,
+                               lambda s: status.update(f"benchmarking {s}…"), against)
+    except BenchInputError as exc:
+        raise fail_input(str(exc)) from None
     for r in render(result):
         console.print(r)
     if json_path is not None:
