@@ -38,10 +38,6 @@ class ReplayReport:
         return self.first_mismatch is None
 
 
-def _mat(v: list[float] | None, shape: tuple[int, ...]) -> np.ndarray | None:
-    return None if v is None else np.asarray(v, dtype=np.float64).reshape(shape)
-
-
 @contextlib.contextmanager
 def malformed(where: Callable[[], str]) -> Iterator[None]:
     """A field of the wrong type, shape or absent becomes one LogError naming the record."""
@@ -181,7 +177,12 @@ def replay(path: str | Path, tolerance: float = 0.0, allow_partial: bool = False
     :class:`PartialLogError` unless ``allow_partial``: replaying part of a run must be asked for.
     """
     check_tolerance(tolerance)
-    data = read_log(path, {T_OBS, T_CMD, T_EVENT})
+    return replay_data(read_log(path, {T_OBS, T_CMD, T_EVENT}), tolerance, allow_partial)
+
+
+def replay_data(data: LogData, tolerance: float = 0.0, allow_partial: bool = False) -> ReplayReport:
+    """:func:`replay` of a log already read (its observation, command and event topics)."""
+    check_tolerance(tolerance)
     problem = data.check_version()
     if problem:
         raise LogError(problem)
@@ -196,6 +197,19 @@ def replay(path: str | Path, tolerance: float = 0.0, allow_partial: bool = False
     at: dict[str, object] = {"i": None, "k": None}  # the record being replayed, for the error
     with malformed(lambda: f"{data.path}: {T_OBS} message {at['i']} (k = {clip(at['k'], 30)}) or its {T_CMD}"):
         return _replay_steps(data, obs_msgs, cmds, ctrl, tolerance, at)
+
+
+def command_diff(computed: np.ndarray, recorded: np.ndarray | None) -> float:
+    """max |computed - recorded| (rad/s) of one step's command. ``recorded`` None: the log left
+    a non-finite command out (version 2); non-finite values match only the same non-finite
+    values in the same places (0), anything else is a mismatch (inf)."""
+    if recorded is None:
+        return 0.0 if not np.isfinite(computed).all() else math.inf
+    with np.errstate(invalid="ignore"):  # inf - inf: NaN, handled below
+        d = float(np.max(np.abs(computed - recorded)))  # never empty: a controller has >= 1 joint
+    if not math.isfinite(d):
+        d = 0.0 if np.array_equal(computed, recorded, equal_nan=True) else math.inf
+    return d
 
 
 def _replay_steps(
@@ -214,16 +228,11 @@ def _replay_steps(
         s = _field(data, T_OBS, o, "s", (-1, 2))
         Z = _field(data, T_OBS, o, "Z")
         out = ctrl.step(s, Z, _field(data, T_OBS, o, "cMo", (4, 4), optional=True), eJe, q)
-        if c.get("qdot_cmd") is None:  # version 2 leaves a non-finite command out of the log
-            d = 0.0 if not np.isfinite(out.qdot).all() else float("inf")
-        else:
-            rec = _field(data, f"{T_CMD} for {T_OBS}", c, "qdot_cmd")
-            if rec.shape != out.qdot.shape:
-                raise _bad(data, f"{T_CMD} for {T_OBS} message k={o['k']}",
-                           f"field qdot_cmd has {rec.size} values, not {out.qdot.size}")
-            d = float(np.max(np.abs(out.qdot - rec))) if rec.size else 0.0
-            if not np.isfinite(d):
-                d = 0.0 if np.array_equal(out.qdot, rec, equal_nan=True) else float("inf")
+        rec = _field(data, f"{T_CMD} for {T_OBS}", c, "qdot_cmd", optional=True)
+        if rec is not None and rec.shape != out.qdot.shape:
+            raise _bad(data, f"{T_CMD} for {T_OBS} message k={o['k']}",
+                       f"field qdot_cmd has {rec.size} values, not {out.qdot.size}")
+        d = command_diff(out.qdot, rec)
         steps += 1
         max_diff = max(max_diff, d)
         if first is None and d > tolerance:
@@ -253,11 +262,15 @@ class ResimReport:
 
 def resim(path: str | Path, tolerance: float = 0.0, out_path: Path | None = None) -> ResimReport:
     """Re-run the closed loop from the log's config and seed into a new log; compare q and commands."""
+    return resim_data(read_log(path, {T_OBS, T_CMD, T_EVENT}), tolerance, out_path)
+
+
+def resim_data(data: LogData, tolerance: float = 0.0, out_path: Path | None = None) -> ResimReport:
+    """:func:`resim` of a log already read (its observation, command and event topics)."""
     import tempfile
 
     from spjctl.episode import run_episode
 
-    data = read_log(path, {T_OBS, T_CMD, T_EVENT})
     problem = data.check_version()
     if problem:
         raise LogError(problem)

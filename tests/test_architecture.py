@@ -115,7 +115,7 @@ def test_the_cli_is_imported_by_nothing() -> None:
 
 MATH = {"spjctl.geometry", "spjctl.kinematics", "spjctl.laws", "spjctl.step"}
 CONTROL = MATH | {"spjctl.fastpath", "spjctl.controller", "spjctl.config", "spjctl.target", "spjctl.metrics"}
-EDGES = ("spjctl.recording", "spjctl.record", "spjctl.replay", "spjctl.golden", "spjctl.plot", "spjctl.bench",
+EDGES = ("spjctl.record", "spjctl.replay", "spjctl.golden", "spjctl.plot", "spjctl.bench",
          "spjctl.diff", "spjctl.pytest_plugin", "spjctl.experiments", "spjctl.cli")
 
 

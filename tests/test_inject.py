@@ -124,7 +124,7 @@ def test_injected_errors_are_recorded_and_replay_exactly(tmp_path: Path) -> None
             "inject.drop_rate=0.05", "camera.depth=estimated", "inject.depth_scale=0.8", "seed=5"]
     r = spjctl("run", "--log", str(log), "-q", *(a for s in sets for a in ("--set", s)))
     assert r.returncode in (0, 1), r.stderr  # whatever the outcome, the log must replay
-    from spjctl.recording import read_log
+    from spjctl.record import read_log
 
     meta = read_log(log, set()).metadata["driver_info"]
     inj = orjson.loads(meta["injected"])

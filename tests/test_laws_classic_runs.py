@@ -7,7 +7,7 @@ import pytest
 from spjctl.classic_task import CLASSIC_LAWS
 from spjctl.config import load_config
 from spjctl.episode import run_episode
-from spjctl.recording import T_CTRL, T_EVENT, read_log
+from spjctl.record import T_CTRL, T_EVENT, read_log
 from spjctl.replay import replay
 from spjctl.step import SIGMA_HYBRID_IBVS, SIGMA_HYBRID_PBVS
 

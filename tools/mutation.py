@@ -50,10 +50,17 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
         ["spjctl/controller.py"], ["tests/test_laws.py", "tests/test_controller.py", "tests/test_fastpath.py"]
     ),
     "recording": (
-        ["spjctl/recording.py", "spjctl/record/reader.py", "spjctl/record/recorder.py", "spjctl/record/writer.py"],
-        ["tests/test_recording.py", "tests/test_recording_writer.py", "tests/test_log_complete.py"],
+        ["spjctl/record/reader.py", "spjctl/record/recorder.py", "spjctl/record/writer.py",
+         "spjctl/record/schemas.py", "spjctl/record/urdf.py"],
+        ["tests/test_recording.py", "tests/test_recording_writer.py", "tests/test_log_complete.py",
+         "tests/test_log_messages.py", "tests/test_recover.py"],
     ),
-    "replay": (["spjctl/replay.py"], ["tests/test_recording.py", "tests/test_log_complete.py"]),
+    # replay, and the scan under read_log/recover that survives damage
+    "replay": (
+        ["spjctl/replay.py", "spjctl/record/scan.py"],
+        ["tests/test_recording.py", "tests/test_log_complete.py", "tests/test_replay_steps.py",
+         "tests/test_recover.py"],
+    ),
     "kortex": (
         ["drivers/kortex.py", "drivers/kortex/adapter.py", "drivers/kortex/transport.py"],
         ["tests/test_kortex.py", "tests/test_kortex_fake.py", "tests/test_joint_limits.py",
