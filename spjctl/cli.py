@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import sys
 import warnings
 from collections.abc import Callable
@@ -17,10 +18,12 @@ from typing import Annotated, Any
 import click
 import typer
 import yaml
-from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
+from typer.core import TyperGroup
 
 from spjctl.config import ConfigError, RunConfig, clip, config_to_dict, load_config
+from spjctl.console import UNWRAPPED_WIDTH, output_console, stdout_is_terminal
 
 
 def live_default_value(argv: list[str]) -> list[str]:
@@ -41,6 +44,54 @@ def live_default_value(argv: list[str]) -> list[str]:
     return out
 
 
+#: click's ClickException as typer raises it (typer 0.2x vendors click as ``typer._click``; older
+#: typer raises click's own): the base of every usage error.
+ClickException: type[Exception] = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
+
+
+def _plain_help(cmd: click.Command) -> None:
+    """Plain (click) help for a command and its subcommands: typer's rich help draws panels
+    as wide as the console, which an unwrapped console would make 100,000 columns wide."""
+    if hasattr(cmd, "rich_markup_mode"):
+        cmd.rich_markup_mode = None  # type: ignore[attr-defined]
+    for sub in getattr(cmd, "commands", {}).values():
+        _plain_help(sub)
+
+
+class _Group(TyperGroup):
+    """The top-level group: bad usage (an unknown option, a value out of range, a missing
+    argument) is one line and exit 2, as every other bad input; help and output into a pipe
+    or a file are not wrapped (``spjctl --help | grep``, ``spjctl run > out.txt``)."""
+
+    def main(self, args: Any = None, prog_name: str | None = None, complete_var: str | None = None,
+             standalone_mode: bool = True, **extra: Any) -> Any:
+        if not stdout_is_terminal():
+            _plain_help(self)
+            if "COLUMNS" not in os.environ:  # click wraps help at min(COLUMNS or 80, 80) otherwise
+                extra.setdefault("terminal_width", UNWRAPPED_WIDTH)
+                extra.setdefault("max_content_width", UNWRAPPED_WIDTH)
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, False, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, False, **extra)
+        except ClickException as exc:
+            if type(exc).__name__ == "NoArgsIsHelpError":  # `spjctl` alone: the help, exit 2 (click's)
+                if exc.format_message().strip():  # plain help; typer's rich help is printed already
+                    exc.show()  # type: ignore[attr-defined]
+                sys.exit(exc.exit_code)  # type: ignore[attr-defined]
+            ctx = getattr(exc, "ctx", None)
+            where = f"{ctx.command_path}: " if ctx is not None else ""
+            see = f" (see {ctx.command_path} --help)" if ctx is not None else ""
+            msg = clip(exc.format_message(), 400)  # type: ignore[attr-defined]
+            err_console.print(f"[bold red]error:[/] {escape(where + msg + see)}",
+                              highlight=False, soft_wrap=True)
+            sys.exit(EXIT_INPUT)
+        except (typer.Abort, click.exceptions.Abort):
+            err_console.print("[red]aborted[/]", highlight=False)
+            sys.exit(EXIT_FAIL)
+        sys.exit(rv if isinstance(rv, int) and not isinstance(rv, bool) else 0)
+
+
 class _App(typer.Typer):
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
         if not args and "args" not in kwargs:  # the command line (entry point, python -m spjctl)
@@ -56,7 +107,8 @@ app = _App(
     ),
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish, PowerShell)
+    cls=_Group,
 )
 config_app = typer.Typer(help="Inspect configs.", no_args_is_help=True)
 
@@ -78,8 +130,8 @@ def _main(
     """Switched Part Jacobian adaptive visual servoing (SPJASM): run, record, replay."""
 app.add_typer(config_app, name="config")
 
-console = Console()
-err_console = Console(stderr=True, soft_wrap=True)  # an error is one line, however narrow the terminal
+console = output_console()  # unwrapped into a pipe or a file (spjctl.console)
+err_console = output_console(stderr=True, soft_wrap=True)  # an error is one line, however narrow the terminal
 
 EXIT_FAIL, EXIT_INPUT, EXIT_INTERRUPT = 1, 2, 130
 
@@ -588,13 +640,15 @@ def diff(
 @app.command()
 def bench(
     json_path: Annotated[Path | None, typer.Option("--json", help="write the results (with machine info) here")] = None,
-    repeat: Annotated[int, typer.Option("--repeat", "-r", min=3, help="repeats per measure (median)")] = 7,
+    repeat: Annotated[int, typer.Option("--repeat", "-r", min=3, max=1000, help="repeats per measure (median)")] = 7,
     only: Annotated[
         str | None,
         typer.Option("--only", help="sections: steps,pinv,loop,rendered,episode,recording,live,replay,batch,engine"),
     ] = None,
-    batch_episodes: Annotated[int, typer.Option("--batch-episodes", min=1)] = 16,
-    workers: Annotated[int | None, typer.Option("--workers", "-j", help="batch processes (default: all cores)")] = None,
+    batch_episodes: Annotated[int, typer.Option("--batch-episodes", min=1, max=10_000)] = 16,
+    workers: Annotated[
+        int | None, typer.Option("--workers", "-j", min=1, max=1024, help="batch processes (default: all cores)")
+    ] = None,
     against: Annotated[
         str | None,
         typer.Option("--against", help="git revision: the loop section measured on it too, paired (before/after)"),
@@ -607,6 +661,8 @@ def bench(
     bad = [s for s in sections if s not in SECTIONS]
     if bad:
         raise fail_input(f"--only: unknown section {', '.join(bad)} (known: {', '.join(SECTIONS)})")
+    if json_path is not None:  # before minutes of benchmarking, not after
+        check_writable(json_path, "--json")
     try:
         with console.status("benchmarking…") as status:
             result = run_bench(sections, repeat, batch_episodes, workers,
@@ -621,6 +677,23 @@ def bench(
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_bytes(orjson.dumps(result, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
         console.print(f"results: {json_path}")
+
+
+def check_writable(path: Path, what: str) -> None:
+    """Fail (one line, exit 2) unless ``path`` can be written as a file: not a directory, its
+    folder creatable, the file openable for writing. Probed by opening it (permission bits
+    say nothing to root or on a read-only mount); a file the probe created is removed."""
+    if path.is_dir():
+        raise fail_input(f"{what} {path}: is a directory (give a file name)")
+    existed = path.exists() or path.is_symlink()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "ab"):
+            pass
+    except OSError as exc:
+        raise fail_input(f"{what} {path}: cannot write: {exc.strerror or clip(exc)}") from None
+    if not existed:
+        path.unlink(missing_ok=True)
 
 
 @app.command()
@@ -670,7 +743,8 @@ def _edge(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
                 # and names the stop; they would only make the one-line error several lines.
                 warnings.simplefilter("ignore", RuntimeWarning)
                 return fn(*args, **kwargs)
-        except (typer.Exit, typer.Abort, click.exceptions.ClickException, KeyboardInterrupt, SystemExit):
+        except (typer.Exit, typer.Abort, ClickException, click.exceptions.ClickException, KeyboardInterrupt,
+                SystemExit):
             raise
         except Exception as exc:
             if _is_input_error(exc):

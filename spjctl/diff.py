@@ -114,16 +114,16 @@ def _fmt(v: Any) -> str:
 
 def diff_command(a: Path, b: Path, tolerance: float, out: Path | None) -> None:
     import typer
-    from rich.console import Console
     from rich.table import Table
 
+    from spjctl.console import output_console
     from spjctl.plot import _fail_input_exit
 
     try:
         rep = diff_logs(a, b, tolerance)
     except (LogError, ValueError) as exc:
         raise _fail_input_exit(str(exc)) from None
-    console = Console()
+    console = output_console()
     t = Table(title=f"A = {a}   B = {b}")
     for col in ("metric", "A", "B", "B - A"):
         t.add_column(col, justify="left" if col == "metric" else "right")

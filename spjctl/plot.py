@@ -316,7 +316,7 @@ def png_is_blank(png: str | Path) -> bool:
 
 
 def plot_command(logs: list[Path], out: Path | None, labels: list[str] | None) -> None:
-    from rich.console import Console
+    from spjctl.console import output_console
 
     if labels and len(labels) != len(logs):
         raise _fail_input_exit(f"--label: {len(labels)} labels for {len(logs)} logs")
@@ -329,12 +329,13 @@ def plot_command(logs: list[Path], out: Path | None, labels: list[str] | None) -
             plot_compare(list(logs), png, labels)
     except LogError as exc:
         raise _fail_input_exit(str(exc)) from None
-    Console().print(f"wrote {png}")
+    output_console().print(f"wrote {png}")
 
 
 def _fail_input_exit(msg: str):  # -> typer.Exit
     import typer
-    from rich.console import Console
 
-    Console(stderr=True).print(f"[bold red]error:[/] {msg}", highlight=False, soft_wrap=True)
+    from spjctl.console import output_console
+
+    output_console(stderr=True).print(f"[bold red]error:[/] {msg}", highlight=False, soft_wrap=True)
     return typer.Exit(2)

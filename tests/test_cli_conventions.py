@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
+import re
+import subprocess
+import sys
+import unicodedata
 from pathlib import Path
 
+from cli_helpers import one_line, spjctl
 from typer.testing import CliRunner
 
 from spjctl import __version__
@@ -68,3 +74,159 @@ def test_golden_on_the_users_own_logs(tmp_path: Path) -> None:
     assert runner.invoke(app, ["golden", str(tmp_path / "none")]).exit_code == 2
     assert runner.invoke(app, ["golden", str(d), "--rerecord"]).exit_code == 2
     assert runner.invoke(app, ["golden", str(d), "--tolerance", "nan"]).exit_code == 2
+
+
+# -- bad usage: one line, exit 2 (issue 11.6: typer's error box is several lines) ---------------
+def test_bad_usage_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    cases = {
+        ("bench", "--repeat", "0"): "--repeat",
+        ("bench", "--repeat", "abc"): "--repeat",
+        ("bench", "--repeat", "1001"): "--repeat",
+        ("bench", "--workers", "0"): "--workers",
+        ("bench", "--bogus"): "--bogus",
+        ("replay", str(tmp_path / "x.mcap"), "--tolerance", "abc"): "--tolerance",
+        ("info",): "Missing argument",
+        ("nope",): "No such command 'nope'",
+        ("config", "nope"): "No such command 'nope'",
+    }
+    for args, says in cases.items():
+        r = runner.invoke(app, list(args), prog_name="spjctl")
+        assert r.exit_code == 2, (args, r.output)
+        line = one_line(r.stderr)
+        assert line.startswith("error: spjctl") and says in line and "╭" not in line, (args, line)
+        assert r.stdout == ""
+
+
+def test_bad_usage_from_the_real_command_is_one_line() -> None:
+    r = spjctl("bench", "--repeat", "0")
+    assert r.returncode == 2 and r.stdout == ""
+    assert one_line(r.stderr) == (
+        "error: spjctl bench: Invalid value for '--repeat' / '-r': Input should be greater than or equal to 3 "
+        "(see spjctl bench --help)"
+    )
+
+
+def test_bench_refuses_an_unwritable_json_path_before_benchmarking(tmp_path: Path, monkeypatch) -> None:
+    import spjctl.bench
+
+    def never(*a: object, **k: object) -> None:
+        raise AssertionError("benchmarked although --json cannot be written")
+
+    monkeypatch.setattr(spjctl.bench, "run_bench", never)
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    for path, says in ((tmp_path, "is a directory"), (afile / "r.json", "cannot write"),
+                       (afile / "sub" / "r.json", "cannot write")):
+        r = runner.invoke(app, ["bench", "--only", "pinv", "--json", str(path)])
+        assert r.exit_code == 2, r.output
+        line = one_line(r.stderr)
+        assert line.startswith(f"error: --json {path}: {says}"), line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"] and afile.read_text() == "x"
+    ok = tmp_path / "new" / "r.json"  # writable: the probe leaves nothing behind before the run
+    monkeypatch.setattr(spjctl.bench, "run_bench", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    r = runner.invoke(app, ["bench", "--only", "pinv", "--json", str(ok)])
+    assert r.exit_code == 130 and not ok.exists()
+
+
+# -- shell completion (typer's add_completion) --------------------------------------------------
+def _run_home(home: Path, *args: str, **env: str) -> subprocess.CompletedProcess[str]:
+    """The real command with HOME (where --install-completion writes) a temporary folder."""
+    e = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "_SPJCTL_COMPLETE")}
+    e.update(HOME=str(home), **env)
+    return subprocess.run([sys.executable, "-m", "spjctl", *args], capture_output=True, text=True, env=e,
+                          timeout=120, cwd=Path(__file__).parents[1])
+
+
+def test_show_completion_prints_a_script_and_installs_nothing(tmp_path: Path) -> None:
+    home = tmp_path / "home"
+    home.mkdir()
+    fixed = {"_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION": "1"}  # typer's switch: the shell is an argument
+    r = _run_home(home, "--show-completion", "bash", **fixed)
+    assert r.returncode == 0, r.stderr
+    assert "_SPJCTL_COMPLETE=complete_bash" in r.stdout
+    assert "complete -o default -F _spjctl_completion spjctl" in r.stdout
+    r = _run_home(home, "--show-completion", "zsh", **fixed)
+    assert r.returncode == 0 and "#compdef spjctl" in r.stdout and "_SPJCTL_COMPLETE=complete_zsh" in r.stdout
+    assert list(home.iterdir()) == []  # showing installs nothing
+    r = _run_home(home, "--show-completion", "tcsh", **fixed)  # not a shell typer completes
+    assert r.returncode == 2 and "--show-completion" in one_line(r.stderr) and "Traceback" not in r.stderr
+
+
+def test_install_completion_writes_only_into_home(tmp_path: Path) -> None:
+    home = tmp_path / "home"
+    home.mkdir()
+    r = _run_home(home, "--install-completion", "bash", _TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION="1")
+    assert r.returncode == 0, r.stderr
+    script = home / ".bash_completions" / "spjctl.sh"
+    assert sorted(str(p.relative_to(home)) for p in home.rglob("*")) == [
+        ".bash_completions", ".bash_completions/spjctl.sh", ".bashrc"]
+    assert f"source '{script}'" in (home / ".bashrc").read_text()
+    assert "_SPJCTL_COMPLETE=complete_bash" in script.read_text()
+
+
+def test_the_completion_script_completes_commands_and_options(tmp_path: Path) -> None:
+    """What the installed script asks the program (COMP_WORDS, COMP_CWORD) and what it answers."""
+    r = _run_home(tmp_path, _SPJCTL_COMPLETE="complete_bash", COMP_WORDS="spjctl be", COMP_CWORD="1")
+    assert r.returncode == 0 and r.stdout.split() == ["bench"], r.stdout + r.stderr
+    r = _run_home(tmp_path, _SPJCTL_COMPLETE="complete_bash", COMP_WORDS="spjctl bench --rep", COMP_CWORD="2")
+    assert r.stdout.split() == ["--repeat"], r.stdout + r.stderr
+    r = _run_home(tmp_path, _SPJCTL_COMPLETE="complete_bash", COMP_WORDS="spjctl config s", COMP_CWORD="2")
+    assert sorted(r.stdout.split()) == ["schema", "show"], r.stdout + r.stderr
+
+
+# -- no hard wrapping into a pipe or a file; a terminal keeps its width -------------------------
+def _long_log(tmp_path: Path) -> Path:
+    d = tmp_path / ("d" * 90) / ("e" * 90)
+    log = d / "run.mcap"
+    assert len(str(log)) >= 200
+    return log
+
+
+def test_paths_and_table_rows_are_not_wrapped_into_a_pipe(tmp_path: Path) -> None:
+    log = _long_log(tmp_path)
+    r = _run_home(tmp_path, "run", "--log", str(log))  # stdout and stderr are pipes
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert f"log: {log}" in lines
+    row = [ln for ln in lines if ln.startswith("│ outcome")]
+    assert len(row) == 1 and "converged (|e|_2 = " in row[0] and row[0].endswith("│"), r.stdout
+    r = _run_home(tmp_path, "info", str(log))
+    assert r.returncode == 0, r.stderr
+    assert str(log) in r.stdout.splitlines()  # the table's title, on one line
+    r = _run_home(tmp_path, "--help")
+    help_lines = r.stdout.splitlines()
+    assert any("Exit codes: 0 success" in ln and "130 interrupted." in ln for ln in help_lines), r.stdout
+    assert not any(ch in r.stdout for ch in "╭╰│")  # plain help, no panel as wide as the console
+
+
+def test_a_terminal_keeps_its_width(tmp_path: Path) -> None:
+    """stdout a pseudo-terminal 60 columns wide: rich wraps to it, as before."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    log = _long_log(tmp_path)
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 60, 0, 0))
+    env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES", "FORCE_COLOR", "TTY_COMPATIBLE")}
+    env["TERM"] = "xterm"
+    p = subprocess.Popen([sys.executable, "-m", "spjctl", "run", "--log", str(log)], stdout=slave,
+                         stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, env=env, cwd=Path(__file__).parents[1])
+    os.close(slave)
+    out = b""
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not chunk:
+            break
+        out += chunk
+    assert p.wait(timeout=120) == 0, p.stderr.read() if p.stderr else ""
+    os.close(master)
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]|\x1b\][^\x07]*\x07", "", out.decode("utf-8", "replace")).replace("\r", "")
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    width = [sum(not unicodedata.combining(c) for c in ln) for ln in lines]  # q̇ is q + a combining dot
+    assert lines and max(width) <= 60, text
+    assert f"log: {log}" not in lines and str(log)[-40:] in text.replace("\n", "")

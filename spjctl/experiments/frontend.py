@@ -14,19 +14,19 @@ from typing import Any
 
 import typer
 import yaml
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from spjctl.config import ConfigError
+from spjctl.console import output_console
 from spjctl.experiments.expand import episodes
 from spjctl.experiments.load import load_experiment, load_sweep
 from spjctl.experiments.render.heatmap import Grid, write_plots
 from spjctl.experiments.run import EngineError, Summary, run_experiment
 from spjctl.experiments.spec import Experiment, describe, sweep_yaml
 
-console = Console()
-err_console = Console(stderr=True)
+console = output_console()  # unwrapped into a pipe or a file (spjctl.console)
+err_console = output_console(stderr=True)
 EXIT_FAIL, EXIT_INPUT, EXIT_INTERRUPT = 1, 2, 130
 EXECUTORS = ("auto", "vectorized", "process", "dask")
 
