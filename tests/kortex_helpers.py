@@ -91,3 +91,16 @@ def wire_deg(rec: dict[str, Any]) -> np.ndarray:
 
 
 DEG = 180.0 / math.pi
+
+
+def tag_video(path: Path, K: np.ndarray, poses: list[np.ndarray]) -> Path:
+    """An MJPEG file of the rendered AprilTag (0.096 m) at each pose, 640x480 grey, as the camera sees it."""
+    import cv2
+
+    from drivers.apriltag import synth_frame
+
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25, (640, 480), False)
+    for cMo in poses:
+        w.write(synth_frame(cMo, K, None, 640, 480, 0.096))
+    w.release()
+    return path

@@ -210,3 +210,46 @@ def test_classic_laws_run_through_their_task() -> None:
         out = c.step(*rotated(30.0), EJE)
         assert out.qdot.shape == (6,) and np.all(np.isfinite(out.qdot)) and np.any(out.qdot), law
     assert ctrl(False, law="esm", gain={"kind": "constant", "lam": 0.5}).classic is None
+
+
+# -- the tie break's joint and joint state (issue 16: the controller's two open mutants) ------------------
+# A two-joint arm, built so that the numbers can be worked by hand: the camera sits 5 cm along y_e
+# (eMc a pure translation), joint 1 rolls the end effector about +z_e, joint 2 about -z_e. At exactly
+# 180 deg (s = -s*, the 4 points of a square of half-side 0.1 at Z = 1) the roll column of
+# J_sp = (L_s + L_s*) cVe J_p is a = 0.1 on each point's x row (the lever: v_x = -0.05 per rad/s, times
+# -2/Z), |a| = 0.2, and a.e = 0 exactly (a round-off tie); |e| = 2 |s*| = 2 sqrt(8 x 0.01).
+# The tie break's floor on joint 1 is then q_dot_1 = 2 lambda kappa |e| / |a| x d, with lambda = 0.5
+# (SPJESM, constant gain) and kappa = 0.05: 0.05 x 2 sqrt(0.08) / 0.2 = 0.1414213562 rad/s, d the direction.
+TIE_S_STAR = np.array([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]])
+TIE_EMC = homogeneous(t=np.array([0.0, 0.05, 0.0]))
+TIE_EJE = np.zeros((6, 2))
+TIE_EJE[5, 0], TIE_EJE[5, 1] = 1.0, -1.0
+TIE_FLOOR = 0.05 * 2.0 * math.sqrt(0.08) / 0.2
+
+
+def tie_ctrl(fast: bool, limits=None, **tie: object) -> Controller:
+    cfg = ControllerConfig(fast_path=fast, law="spjesm", gain={"kind": "constant", "lam": 0.5}, tie_break=tie)
+    return Controller(cfg, TIE_S_STAR.ravel(), np.ones(4), CDMO, TIE_EMC, 2, 0, None, limits)
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["reference", "fast"])
+@pytest.mark.parametrize("direction", [1, -1])
+def test_tie_break_on_joint_one_turns_by_joint_ones_own_roll(fast: bool, direction: int) -> None:
+    # The roll entry on joint 1 (index 0): the configured camera direction through joint 1's roll (+1),
+    # not joint 2's (-1).
+    out = tie_ctrl(fast, direction=direction).step(-TIE_S_STAR.ravel(), np.ones(4), None, TIE_EJE)
+    assert out.sigma == SIGMA_RFM and out.tie_break
+    np.testing.assert_allclose(out.qdot, [direction * TIE_FLOOR, 0.0], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["reference", "fast"])
+def test_tie_break_sees_the_joint_state_it_is_given(fast: bool) -> None:
+    # Joint 1 limited to +-3.5 rad. A camera turn of pi is a joint turn of pi (|w| = 1): from q1 = 0.5 the
+    # + way ends at 3.64 (past the limit), the - way at -2.64 (0.86 rad inside); from -0.5 the other way
+    # round. Without a joint state (q None) the limits cannot be checked: the configured direction (+1).
+    limits = (np.array([-3.5, -np.inf]), np.array([3.5, np.inf]))
+    s, Z = -TIE_S_STAR.ravel(), np.ones(4)
+    for q, d in ((np.array([0.5, 0.0]), -1.0), (np.array([-0.5, 0.0]), 1.0), (None, 1.0)):
+        out = tie_ctrl(fast, limits).step(s, Z, None, TIE_EJE, q)
+        assert out.tie_break
+        np.testing.assert_allclose(out.qdot, [d * TIE_FLOOR, 0.0], rtol=1e-12, atol=1e-15)

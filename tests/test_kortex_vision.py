@@ -5,12 +5,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
-from kortex_helpers import fake_cfg
+from kortex_helpers import fake_cfg, tag_video
 
-from drivers.apriltag import synth_frame
 from drivers.kortex import adapter
 from drivers.kortex import fake as kf
 from drivers.models import get_model
@@ -20,14 +18,6 @@ from spjctl.rate import SimClock
 from spjctl.target import Target, project
 
 GEN3 = get_model("gen3")
-
-
-def tag_video(path: Path, K: np.ndarray, poses: list[np.ndarray]) -> Path:
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25, (640, 480), False)
-    for cMo in poses:
-        w.write(synth_frame(cMo, K, None, 640, 480, 0.096))
-    w.release()
-    return path
 
 
 def test_intrinsics_come_from_the_arms_vision_config_service(tmp_path: Path) -> None:

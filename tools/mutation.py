@@ -64,7 +64,7 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
     "kortex": (
         ["drivers/kortex.py", "drivers/kortex/adapter.py", "drivers/kortex/transport.py"],
         ["tests/test_kortex.py", "tests/test_kortex_fake.py", "tests/test_joint_limits.py",
-         "tests/test_kortex_vision.py", "tests/test_gen3.py"],
+         "tests/test_kortex_vision.py", "tests/test_gen3.py", "tests/test_kortex_adapter.py"],
     ),
 }
 
