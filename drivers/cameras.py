@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from spjctl.config import RunConfig
-from spjctl.geometry import homogeneous, inv_h
+from spjctl.geometry import inv_h
 from spjctl.target import project
 
 Array = np.ndarray
@@ -74,13 +74,19 @@ def reprojection_error(points_o: Array, uv: Array, K: Array, cMo: Array, dist: A
         proj, _ = cv2.projectPoints(points_o, cv2.Rodrigues(R)[0], t, K, dist)
         d = proj.reshape(-1, 2) - uv
         return float(np.sqrt(np.max(np.sum(d * d, axis=1))))
-    # Pin-hole, on Python floats: 4 points cost less than NumPy's per-call overhead (on the hot path).
-    (r0, r1, r2), (r3, r4, r5), (r6, r7, r8) = R.tolist()
-    tx, ty, tz = t.tolist()
-    fx, sk, cx = K[0].tolist()
-    fy, cy = float(K[1, 1]), float(K[1, 2])
+    return _reprojection_px(R.reshape(-1).tolist(), t.tolist(), points_o.tolist(), uv.tolist(), K.tolist())
+
+
+def _reprojection_px(
+    R9: list[float], t: list[float], points: list[list[float]], uv: list[list[float]], K: list[list[float]]
+) -> float:
+    """Pin-hole :func:`reprojection_error` on Python floats: 4 points cost less than NumPy's
+    per-call overhead (on the hot path)."""
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = R9
+    tx, ty, tz = t
+    (fx, sk, cx), (_, fy, cy) = K[0], K[1]
     worst = 0.0
-    for (px, py, pz), (u, v) in zip(points_o.tolist(), uv.tolist(), strict=True):
+    for (px, py, pz), (u, v) in zip(points, uv, strict=True):
         z = r6 * px + r7 * py + r8 * pz + tz
         if not z > 0.0:
             return math.inf  # a pose that puts a point behind the camera explains no image
@@ -89,6 +95,11 @@ def reprojection_error(points_o: Array, uv: Array, K: Array, cMo: Array, dist: A
         du, dv = fx * x + sk * y + cx - u, fy * y + cy - v
         worst = max(worst, du * du + dv * dv)
     return math.sqrt(worst)
+
+
+#: Solvers in the order solve_pnp tries them, by the first one's flag (the other is the fallback).
+_PNP_ORDER = {f: (f, *(g for g in PNP_METHODS.values() if g != f)) for f in PNP_METHODS.values()}
+_LAST_ROW = [0.0, 0.0, 0.0, 1.0]
 
 
 def solve_pnp(
@@ -113,20 +124,39 @@ def solve_pnp(
     """
     obj = np.asarray(points_o, dtype=np.float64)
     img = np.asarray(uv, dtype=np.float64)
-    if not math.isfinite(float(img.sum())):  # NaN/Inf corners make OpenCV assert, not fail
+    if img.size % 2 or obj.size % 3:
+        return None  # no solver takes these (OpenCV would refuse them)
+    if img.ndim != 2 or obj.ndim != 2:  # (k, 1, 2) and such: the same points as (k, 2)
+        obj, img = obj.reshape(-1, 3), img.reshape(-1, 2)
+    uvl = img.tolist()
+    # NaN/Inf corners make OpenCV assert, not fail: one scalar test on floats (a sum is finite
+    # iff every term is) instead of array reductions (~10 us on the hot path).
+    if not math.isfinite(sum(u + v for u, v in uvl)):
         return None
-    first = PNP_METHODS[method]
-    for flag in (first, *(f for f in PNP_METHODS.values() if f != first)):
+    plain = dist is None or not np.any(np.asarray(dist))
+    pts = obj.tolist() if plain else None
+    Kl = np.asarray(K, dtype=np.float64).tolist() if plain else None
+    for flag in _PNP_ORDER[PNP_METHODS[method]]:
         try:
             ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flag)
         except cv2.error:  # degenerate points (all equal, collinear): this solver cannot
             continue
-        # One scalar test instead of two np.all(np.isfinite) (~10 us on the hot path).
-        if ok and math.isfinite(float(rvec.sum() + tvec.sum())):
-            R, _ = cv2.Rodrigues(rvec)
-            cMo = homogeneous(R, tvec.reshape(3))
-            if reprojection_error(obj, img, K, cMo, dist) <= max_reproj_px:
-                return cMo
+        if not ok:
+            continue
+        (a,), (b,), (c,) = rvec.tolist()
+        t = [v for (v,) in tvec.tolist()]
+        if not math.isfinite(a + b + c + t[0] + t[1] + t[2]):
+            continue
+        R, _ = cv2.Rodrigues(rvec)
+        r = R.tolist()
+        # = homogeneous(R, t) (the same numbers, one array instead of eye + two slice copies)
+        cMo = np.array([[*r[0], t[0]], [*r[1], t[1]], [*r[2], t[2]], _LAST_ROW])
+        if plain:
+            err = _reprojection_px([*r[0], *r[1], *r[2]], t, pts, uvl, Kl)  # type: ignore[arg-type]
+        else:
+            err = reprojection_error(obj, img, K, cMo, dist)
+        if err <= max_reproj_px:
+            return cMo
     return None
 
 
@@ -153,6 +183,12 @@ class AnalyticCamera:
         # A right pose of noisy points reprojects within a few sigma; a wrong one misses by tens of px.
         self.max_reproj_px = max(PNP_MAX_REPROJ_PX, 6.0 * noise_px)
         self.rng = np.random.default_rng(seed)
+        # Per-frame constants, once: K (the property builds a new array) and the pixel
+        # mapping u = px x + u0, v = py y + v0 as one broadcast (the same two IEEE
+        # operations per coordinate as Intrinsics.to_pixels).
+        self.K = intrinsics.K
+        self._scale = np.array([intrinsics.px, intrinsics.py])
+        self._offset = np.array([intrinsics.u0, intrinsics.v0])
 
     def in_image(self, s: Array) -> bool:
         """Every point inside the image, [0, width) x [0, height) in pixels."""
@@ -162,10 +198,12 @@ class AnalyticCamera:
         w, h = self.intr.width, self.intr.height
         return bool(np.all((uv[:, 0] >= 0.0) & (uv[:, 0] < w) & (uv[:, 1] >= 0.0) & (uv[:, 1] < h)))
 
-    def observe(self, fMc: Array, fMo: Array) -> CameraReading:
-        cMo_true = inv_h(fMc) @ fMo
+    def observe(self, fMc: Array, fMo: Array, cMo_true: Array | None = None) -> CameraReading:
+        """What the camera sees from fMc; ``cMo_true`` = inv_h(fMc) fMo when the caller has it."""
+        if cMo_true is None:
+            cMo_true = inv_h(fMc) @ fMo
         s, Z = project(cMo_true, self.points_o)
-        if np.any(Z <= 0.0):
+        if any(z <= 0.0 for z in Z.tolist()):  # = np.any(Z <= 0.0), without the ufunc overhead
             return CameraReading(s, Z, None, False, "point_behind_camera")
         if self.believed is not None:  # a miscalibrated camera: true pixels, believed K
             uv = self.intr.to_pixels(s)
@@ -188,9 +226,9 @@ class AnalyticCamera:
             # detector loses a tag with a corner outside the frame.
             return CameraReading(s, Z, None, False, "out_of_fov")
         if self.pose_source == "truth":
-            cMo = cMo_true
+            cMo = cMo_true.copy()  # the caller keeps cMo_true as the ground truth: not shared
         else:
-            cMo = solve_pnp(self.points_o, self.intr.to_pixels(s), self.intr.K, None, "ippe", self.max_reproj_px)
+            cMo = solve_pnp(self.points_o, s * self._scale + self._offset, self.K, None, "ippe", self.max_reproj_px)
             if cMo is None:
                 return CameraReading(s, Z, None, False, "pose_failed")
         # Depths are the true ones, as in ViSP's simulated features; the pose

@@ -209,6 +209,7 @@ class SimDriver:
             self.camera = RenderedCamera(self.arm.client, self.fMo, intr, cfg, self.inject.believed)
         else:
             raise ConfigError(f"camera.kind: {cfg.camera.kind!r} is not available in simulation")
+        self._analytic = isinstance(self.camera, AnalyticCamera)
 
     def fMc(self, q: Array) -> Array:
         """Camera pose (float64 model): the truth the camera sees from."""
@@ -238,21 +239,26 @@ class SimDriver:
     def read(self) -> Observation:
         # One pass over the joints gives the camera pose and eJe at this q; the loop asks for
         # eJe(obs.q) next, which is then a look-up (driver.read and driver.eJe were 66 + 40 us).
-        fMe, self._eJe = self.chain.fMe_eJe(self.q)
-        self._eJe_q = self.q
+        q = self.q
+        fMe, self._eJe = self.chain.fMe_eJe(q)
+        self._eJe_q = q
         fMc = fMe @ self.eMc
-        r = self.camera.observe(fMc, self.fMo)
+        cMo_true = inv_h(fMc) @ self.fMo
+        if self._analytic:  # the analytic camera projects from cMo_true: computed once, here
+            r = self.camera.observe(fMc, self.fMo, cMo_true)
+        else:
+            r = self.camera.observe(fMc, self.fMo)
         if not self.inject.passthrough:
             r = self.inject(r, fMc, self.fMo)
         return Observation(
             t=self.t,
-            q=self.q.copy(),
+            q=q.copy(),
             s=r.s,
             Z=r.Z,
             cMo=r.cMo,
             valid=r.valid,
             reason=r.reason,
-            cMo_true=inv_h(fMc) @ self.fMo,
+            cMo_true=cMo_true,
             fMc_true=fMc,
             fMo_true=self.fMo,
             image=r.image,

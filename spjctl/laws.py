@@ -250,7 +250,16 @@ def saturate(qdot: Array, qdot_max: Array) -> Array:
 
     This is what ViSP's vpSimulatorViper850 (and a well-behaved arm) applies.
     """
-    ratio = np.max(np.abs(qdot) / qdot_max)
+    # max |q_dot_i| / qdot_max_i on Python floats (cheaper than three ufuncs on 6 numbers); the
+    # division, where it happens, is NumPy's (the same IEEE quotient per entry as before).
+    ml = qdot_max.tolist() if type(qdot_max) is np.ndarray and qdot_max.ndim == 1 else None
+    if type(qdot) is np.ndarray and ml is not None and qdot.shape == qdot_max.shape and all(m > 0.0 for m in ml):
+        ratios = [abs(a) / m for a, m in zip(qdot.tolist(), ml, strict=True)]
+        ratio = max(ratios)
+        if math.isnan(sum(ratios)):  # np.max propagates NaN: passes through unchanged
+            return qdot
+    else:  # other shapes, a zero limit (NumPy's x / 0 = inf)
+        ratio = np.max(np.abs(qdot) / qdot_max)
     if not ratio > 1.0:  # also passes NaN through unchanged for the caller to catch
         return qdot
     return qdot / ratio

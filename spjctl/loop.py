@@ -90,8 +90,25 @@ def build_controller(cfg: RunConfig, driver: Driver, target: Target) -> Controll
 
 
 def _finite(*arrays: np.ndarray | None) -> bool:
-    # A sum is finite iff every term is (NaN and Inf propagate); one reduction per array.
-    return all(a is None or math.isfinite(float(np.add.reduce(a, None))) for a in arrays)
+    # A sum is finite iff every term is (NaN and Inf propagate): one sum per array, on Python
+    # floats (tolist + sum is ~3x cheaper than np.add.reduce on these 4-16 numbers).
+    for a in arrays:
+        if a is None:
+            continue
+        if type(a) is not np.ndarray:
+            a = np.asarray(a, dtype=np.float64)
+        if not math.isfinite(sum(a.ravel().tolist())):
+            return False
+    return True
+
+
+def _first_out_of_limits(q: list[float], qdot: list[float], dt: float, lo: list[float], hi: list[float]) -> int:
+    """Index of the first joint that q + qdot dt puts outside [lo, hi], -1 if none (the loop's look-ahead)."""
+    for j, (a, v, low, high) in enumerate(zip(q, qdot, lo, hi, strict=True)):
+        qn = a + v * dt  # = (q + qdot * dt)[j], the same two roundings as the array form
+        if qn < low or qn > high:
+            return j
+    return -1
 
 
 def run_loop(
@@ -117,6 +134,8 @@ def run_loop(
     guard = Supervisor(cfg, driver, sink)
     in_flight: BaseException | None = None  # an exception on its way out (after the Stop)
     n_points = len(target.points_o)
+    q_lo, q_hi = np.asarray(info.q_min, dtype=np.float64).tolist(), np.asarray(info.q_max, dtype=np.float64).tolist()
+    dt = lp.dt
     try:
         for k in range(lp.max_iterations):
             guard.begin(k)  # fixed rate (real time or a driver's clock) and the deadline
@@ -171,10 +190,8 @@ def run_loop(
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 raise
             acc.step(out.sigma, out.err_norm, out.cond, out.qdot, applied, out.tie_break)
-            q_next = obs.q + applied * lp.dt
-            bad = np.flatnonzero((q_next < info.q_min) | (q_next > info.q_max))
-            if bad.size:
-                j = int(bad[0])
+            j = _first_out_of_limits(obs.q.tolist(), applied.tolist(), dt, q_lo, q_hi)
+            if j >= 0:
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 reason = "joint_limit"
                 detail = f"joint {j + 1} at {math.degrees(obs.q[j]):.1f} deg"

@@ -83,13 +83,16 @@ class MetricsAccumulator:
         m.final_error_norm = err_norm
         if math.isfinite(cond):
             m.max_cond = max(m.max_cond, cond)
-        a_cmd, a_app = np.abs(cmd), np.abs(applied)
-        j = int(np.argmax(a_cmd))
-        if a_cmd[j] > m.max_qdot_cmd:
-            m.max_qdot_cmd, m.max_qdot_cmd_joint = float(a_cmd[j]), j + 1
-        j = int(np.argmax(a_app))
-        if a_app[j] > m.max_qdot_applied:
-            m.max_qdot_applied, m.max_qdot_applied_joint = float(a_app[j]), j + 1
+        # |q_dot| maxima on Python floats (6 numbers cost less than NumPy's per-call overhead):
+        # max() and list.index() give np.argmax's first largest entry when nothing is NaN.
+        a_cmd, a_app = list(map(abs, cmd.tolist())), list(map(abs, applied.tolist()))
+        peak_cmd, peak_app = max(a_cmd), max(a_app)
+        if math.isnan(sum(a_cmd) + sum(a_app)):  # NaN: np.argmax picks the first NaN
+            peak_cmd, peak_app = a_cmd[int(np.argmax(a_cmd))], a_app[int(np.argmax(a_app))]
+        if peak_cmd > m.max_qdot_cmd:
+            m.max_qdot_cmd, m.max_qdot_cmd_joint = peak_cmd, a_cmd.index(peak_cmd) + 1
+        if peak_app > m.max_qdot_applied:
+            m.max_qdot_applied, m.max_qdot_applied_joint = peak_app, a_app.index(peak_app) + 1
         m.peak_energy = max(m.peak_energy, float(applied @ applied))
 
     def finish(self) -> Metrics:

@@ -159,8 +159,17 @@ class Supervisor:
         self.feedback_factor = sc.feedback_speed_factor
         self.feedback_tol = math.radians(sc.feedback_tolerance_deg)
         self._q_prev: Array | None = None
+        self._ql_prev: list[float] | None = None  # _q_prev as floats
         self._t_prev = 0.0
-        self._v_prev = np.zeros(self.n)  # the command in effect before the previous reading
+        # The per-iteration checks run on Python floats: the limits and commands as lists too.
+        self._vf_l: list[float] = self.v_feedback.tolist()
+        self._vmax_l: list[float] | None = (
+            self.vmax.tolist() if self.vmax is not None and bool(np.all(self.vmax > 0.0)) else None
+        )
+        self._lo_l: list[float] = self.lo.tolist()
+        self._hi_l: list[float] = self.hi.tolist()
+        self._prev_l: list[float] = [0.0] * self.n  # self.prev as floats
+        self._v_prev_l: list[float] = [0.0] * self.n  # the command in effect before the previous reading
         self.stop_attempts = sc.stop_attempts
         # One driver call at a time: write() and stop() never overlap, so a stop decided
         # while a command is on its way follows that command to the arm.
@@ -192,36 +201,34 @@ class Supervisor:
         self._check(f"at the start of iteration {k}")
 
     def check_feedback(self, obs: Observation, n_points: int) -> None:
-        """Refuse an implausible reading (raises SafetyStop) before anything uses it."""
-        q = np.asarray(obs.q, dtype=np.float64)
-        if q.shape != (self.n,) or not np.all(np.isfinite(q)):
-            raise SafetyStop(
-                "feedback_nan",
-                f"joint feedback {np.array2string(q.ravel()[:12], precision=4)} "
-                f"(expected {self.n} finite values)",
-            )
+        """Refuse an implausible reading (raises SafetyStop) before anything uses it.
+
+        The checks run on Python floats (6 numbers cost less than NumPy's per-call overhead);
+        the same comparisons as :meth:`_feedback_fault`, which words the refusal.
+        """
+        q = obs.q
+        if type(q) is not np.ndarray or q.dtype != np.float64:
+            q = np.asarray(q, dtype=np.float64)
+        if q.shape != (self.n,):
+            self._feedback_fault(q, obs)
+        ql = q.tolist()
+        if not all(map(math.isfinite, ql)):
+            self._feedback_fault(q, obs)
         t = float(obs.t) if obs.t is not None and math.isfinite(obs.t) else math.nan
-        if self._q_prev is not None:
+        qp = self._ql_prev
+        if qp is not None:
             span = t - self._t_prev if math.isfinite(t) and math.isfinite(self._t_prev) else math.nan
             span = max(span, self.dt) if math.isfinite(span) else self.dt
-            dq = np.abs(q - self._q_prev)
-            # The command sent since the last reading, or the one before it (an arm decelerates).
-            v_ref = np.maximum(self.v_feedback, np.maximum(np.abs(self.prev), np.abs(self._v_prev)))
-            bound = self.feedback_factor * v_ref * span + self.feedback_tol
-            bad = np.flatnonzero(dq > bound)
-            if bad.size:
-                j = int(bad[int(np.argmax(dq[bad] / bound[bad]))])
-                raise SafetyStop(
-                    "feedback_jump",
-                    f"joint {j + 1} moved {math.degrees(dq[j]):.2f} deg in {span * 1e3:.0f} ms "
-                    f"({dq[j] / span:.3g} rad/s; plausible at most {self.feedback_factor:g} x "
-                    f"{v_ref[j]:.3g} rad/s + {math.degrees(self.feedback_tol):g} deg)",
-                )
-        self._q_prev, self._t_prev = q, t
-        self._v_prev = self.prev.copy()
+            f, tol = self.feedback_factor, self.feedback_tol
+            # |q - q_prev| > factor x max(v_limit, |command now|, |command before|) x span + tol
+            for a, b, v, c, d in zip(ql, qp, self._vf_l, self._prev_l, self._v_prev_l, strict=True):
+                if abs(a - b) > f * max(v, max(abs(c), abs(d))) * span + tol:
+                    self._feedback_fault(q, obs)
+        self._q_prev, self._ql_prev, self._t_prev = q, ql, t
+        self._v_prev_l = self._prev_l  # lists are never changed in place: no copy needed
         if obs.valid and obs.s is not None:
-            s = np.asarray(obs.s)
-            z = None if obs.Z is None else np.asarray(obs.Z)
+            s = obs.s if type(obs.s) is np.ndarray else np.asarray(obs.s)
+            z = None if obs.Z is None else (obs.Z if type(obs.Z) is np.ndarray else np.asarray(obs.Z))
             if s.shape != (n_points, 2) or (z is not None and z.shape != (n_points,)):
                 got = s.shape[0] if s.ndim == 2 else s.size
                 raise SafetyStop(
@@ -229,21 +236,60 @@ class Supervisor:
                     f"the camera reported {got} of the target's {n_points} points as a valid measurement",
                 )
 
+    def _feedback_fault(self, q: Array, obs: Observation) -> None:
+        """Raise the SafetyStop of an implausible reading (the NumPy form of check_feedback's tests)."""
+        if q.shape != (self.n,) or not np.all(np.isfinite(q)):
+            raise SafetyStop(
+                "feedback_nan",
+                f"joint feedback {np.array2string(q.ravel()[:12], precision=4)} "
+                f"(expected {self.n} finite values)",
+            )
+        t = float(obs.t) if obs.t is not None and math.isfinite(obs.t) else math.nan
+        span = t - self._t_prev if math.isfinite(t) and math.isfinite(self._t_prev) else math.nan
+        span = max(span, self.dt) if math.isfinite(span) else self.dt
+        dq = np.abs(q - np.asarray(self._ql_prev))
+        # The command sent since the last reading, or the one before it (an arm decelerates).
+        v_ref = np.maximum(self.v_feedback, np.maximum(np.abs(self._prev_l), np.abs(self._v_prev_l)))
+        bound = self.feedback_factor * v_ref * span + self.feedback_tol
+        bad = np.flatnonzero(dq > bound)
+        j = int(bad[int(np.argmax(dq[bad] / bound[bad]))])
+        raise SafetyStop(
+            "feedback_jump",
+            f"joint {j + 1} moved {math.degrees(dq[j]):.2f} deg in {span * 1e3:.0f} ms "
+            f"({dq[j] / span:.3g} rad/s; plausible at most {self.feedback_factor:g} x "
+            f"{v_ref[j]:.3g} rad/s + {math.degrees(self.feedback_tol):g} deg)",
+        )
+
     def limit(self, qdot: Array, obs: Observation) -> Array:
-        """The command as it will be sent: checked and limited (raises SafetyStop)."""
-        qdot = np.asarray(qdot, dtype=np.float64)
-        if not (np.all(np.isfinite(qdot)) and np.all(np.isfinite(obs.q))):
+        """The command as it will be sent: checked and limited (raises SafetyStop).
+
+        On Python floats where only a decision is made (finiteness, ratios, the look-ahead);
+        a command that changes is scaled as an array, with the same IEEE operations as before.
+        """
+        if type(qdot) is not np.ndarray or qdot.dtype != np.float64:
+            qdot = np.asarray(qdot, dtype=np.float64)
+        ql = qdot.ravel().tolist()
+        q = obs.q if type(obs.q) is np.ndarray else np.asarray(obs.q, dtype=np.float64)
+        qo = q.ravel().tolist()
+        if not (all(map(math.isfinite, ql)) and all(map(math.isfinite, qo))):
             raise SafetyStop("nan", "non-finite command or joint position")
-        if obs.Z is not None and np.any(np.asarray(obs.Z) <= 0.0):
-            raise SafetyStop("point_behind_camera", f"depth {float(np.min(obs.Z)):.3g} m <= 0")
+        if obs.Z is not None:
+            Z = obs.Z if type(obs.Z) is np.ndarray else np.asarray(obs.Z)
+            if any(z <= 0.0 for z in Z.ravel().tolist()):
+                raise SafetyStop("point_behind_camera", f"depth {float(np.min(Z)):.3g} m <= 0")
         if self.vmax is not None:
-            ratio = float(np.max(np.abs(qdot) / self.vmax))
+            if self._vmax_l is not None:
+                ratio = max([abs(a) / v for a, v in zip(ql, self._vmax_l, strict=True)])
+            else:  # a zero limit: NumPy's x / 0 = inf (Python would raise)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    ratio = float(np.max(np.abs(qdot) / self.vmax))
             # Above round-off only: saturate()'s output may exceed by an ulp, and
             # leaving it bit-identical keeps recorded simulations reproducible.
             # (Drivers that must never exceed on the wire clip there.)
             if ratio > 1.0 + 1e-9:
                 self.scaled_speed += 1
                 qdot = qdot / ratio
+                ql = qdot.ravel().tolist()
         if self.amax is not None:
             dq = qdot - self.prev
             ratio = float(np.max(np.abs(dq) / (self.amax * self.dt)))
@@ -251,25 +297,34 @@ class Supervisor:
                 # A convex combination of two in-limit vectors: the speed limit still holds.
                 self.scaled_accel += 1
                 qdot = self.prev + dq / ratio
-        q_next = obs.q + qdot * self.dt
-        bad = np.flatnonzero(((q_next < self.lo) & (qdot < 0)) | ((q_next > self.hi) & (qdot > 0)))
-        if bad.size:
-            j = int(bad[0])
-            lim = self.lo[j] if qdot[j] < 0 else self.hi[j]
-            raise SafetyStop(
-                "joint_limit",
-                f"joint {j + 1} at {math.degrees(obs.q[j]):.2f} deg would enter the "
-                f"{math.degrees(self.margin):g} deg margin of its limit "
-                f"({math.degrees(lim + (-self.margin if qdot[j] < 0 else self.margin)):.1f} deg)",
-            )
+                ql = qdot.ravel().tolist()
+        dt = self.dt
+        for a, v, lo, hi in zip(qo, ql, self._lo_l, self._hi_l, strict=True):
+            qn = a + v * dt  # = (q + qdot * dt)[j], the same two roundings
+            if (qn < lo and v < 0.0) or (qn > hi and v > 0.0):
+                self._margin_fault(q, qdot)
         return qdot
+
+    def _margin_fault(self, q: Array, qdot: Array) -> None:
+        """Raise the SafetyStop of a command that enters a position margin (see :meth:`limit`)."""
+        q_next = q + qdot * self.dt
+        bad = np.flatnonzero(((q_next < self.lo) & (qdot < 0)) | ((q_next > self.hi) & (qdot > 0)))
+        j = int(bad[0])
+        lim = self.lo[j] if qdot[j] < 0 else self.hi[j]
+        raise SafetyStop(
+            "joint_limit",
+            f"joint {j + 1} at {math.degrees(q[j]):.2f} deg would enter the "
+            f"{math.degrees(self.margin):g} deg margin of its limit "
+            f"({math.degrees(lim + (-self.margin if qdot[j] < 0 else self.margin)):.1f} deg)",
+        )
 
     def send(self, qdot: Array) -> None:
         """Send a command that went through :meth:`limit` (or a zero hold)."""
-        qdot = np.asarray(qdot, dtype=np.float64)
+        if type(qdot) is not np.ndarray or qdot.dtype != np.float64:
+            qdot = np.asarray(qdot, dtype=np.float64)
         self._check("before sending a command")
         if self.dry_run:
-            self.prev = qdot
+            self.prev, self._prev_l = qdot, qdot.tolist()
             return
         with self._io:  # held across the check and the call: no stop can slip in between
             with self._lock:
@@ -284,7 +339,7 @@ class Supervisor:
                     tripped = self._trip is not None
                     raced = self._stop_raced
                     if not tripped:
-                        self._moving = bool(np.any(qdot != 0.0))
+                        self._moving = any(v != 0.0 for v in qdot.ravel().tolist())  # = np.any(qdot != 0)
                         self._last_send = self._now()
         if tripped:
             if raced:
@@ -292,7 +347,7 @@ class Supervisor:
                 # meanwhile: the command may have landed after that stop. Stop again.
                 self._send_stop("loop (a command was in flight during the watchdog stop)", force=True)
             raise SafetyStop(*self._trip)  # type: ignore[misc]
-        self.prev = qdot
+        self.prev, self._prev_l = qdot, qdot.tolist()
         self.commands_sent += 1
 
     # -- the end -----------------------------------------------------------------
