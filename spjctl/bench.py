@@ -254,7 +254,7 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
     from spjctl.controller import SIGMA_FULL
     from spjctl.driver import make_driver
     from spjctl.laws import saturate
-    from spjctl.loop import _finite, build_controller
+    from spjctl.loop import _finite, _first_out_of_limits, build_controller
     from spjctl.metrics import MetricsAccumulator
     from spjctl.safety import Supervisor
     from spjctl.sink import NullSink
@@ -282,9 +282,10 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
         guard = Supervisor(cfg, drv, NullSink())
         info = drv.info
 
+        lo, hi = info.q_min.tolist(), info.q_max.tolist()
+
         def limit_check() -> object:  # the loop's own joint-limit look-ahead
-            q_next = obs.q + out.qdot * cfg.loop.dt
-            return np.flatnonzero((q_next < info.q_min) | (q_next > info.q_max))
+            return _first_out_of_limits(obs.q.tolist(), out.qdot.tolist(), cfg.loop.dt, lo, hi)
 
         parts: dict[str, Callable[[], object]] = {
             "driver.read (float64 pose and eJe + camera + solvePnP)": drv.read,
