@@ -632,48 +632,139 @@ def bench_episode(repeat: int) -> dict[str, Any]:
     }
 
 
-def _writer_side_us(cfg: RunConfig, info: Any, path: Path, repeat: int) -> float:
-    """The writer process's work per iteration (unpack, JSON, MCAP writer, zstd, file), on the
-    rows of one recorded 180 deg run, timed alone: it runs on another core than the loop, and
-    must stay below a loop iteration to keep up."""
+#: The recording bench's long case: the 180 deg run held at its goal for this many iterations
+#: (a threshold no float reaches), so that per-run costs (open, the final safety stop's sync)
+#: weigh little and the writer process's polling reaches a steady state.
+RECORDING_HELD_ITERATIONS = 1500
+
+
+def _ring_rows(cfg: RunConfig) -> tuple[Any, list[np.ndarray], list[str], dict[str, Any]]:
+    """The ring rows of one run of ``cfg`` as the loop writes them (layout, rows, reason
+    strings, the recorder's viz), captured in a ring large enough for all of them."""
     from spjctl.driver import make_driver
     from spjctl.loop import run_loop
-    from spjctl.record import recorder, writer
-
-    rows: list[Any] = []
-    viz: list[Any] = []
-
-    class Capture(recorder.McapRecorder):
-        def _drain(self, *tail: tuple[Any, ...]) -> None:
-            pending, self._pending = self._pending, []
-            rows.extend(self._row(r) for r in pending)
-            viz[:] = [self.viz]  # what the viewer channels are built from (URDF, intrinsics, s*)
+    from spjctl.record import recorder
+    from spjctl.record.ring import HEADER_BYTES, RowLayout, RowRing
+    from spjctl.target import Target
 
     drv = make_driver(cfg)
     try:
-        run_loop(cfg, drv, Capture(path, cfg.model_copy(update={"record": cfg.record.model_copy(update={
-            "writer": "inline"})}), info))
+        layout = RowLayout(drv.info.n_joints, len(Target(cfg).points_o))
+        ring = RowRing(layout, bytearray(HEADER_BYTES + 8 * layout.width * (cfg.loop.max_iterations + 8)))
+
+        class Capture:
+            def iteration(self, rec: Any) -> None:
+                if ring.put(rec) is not True:
+                    raise RuntimeError("the bench's run has a row the ring cannot carry")
+
+            def event(self, *_: Any) -> None:
+                pass
+
+        run_loop(cfg, drv, Capture())
+        with tempfile.TemporaryDirectory() as tmp:  # the viewer's statics, as a recorder makes them
+            viz = recorder.McapRecorder(Path(tmp) / "v.mcap", cfg.model_copy(update={"record": cfg.record.model_copy(
+                update={"writer": "inline"})}), drv.info)
+            viz.close()
     finally:
         drv.close()
-    packed = writer._pack(rows)
+    return layout, ring.block(0, ring.count), list(ring.reasons), viz.viz
+
+
+def _writer_side_us(cfg: RunConfig, path: Path, repeat: int) -> float:
+    """The writer process's work per iteration (ring rows to messages, JSON, /tf, foxglove-sdk's
+    MCAP writer, zstd, file), on the rows of one recorded run, timed alone: it runs on another
+    core than the loop, and must stay below a loop iteration to keep up."""
+    from spjctl.record import writer
+
+    layout, blocks, reasons, viz = _ring_rows(cfg)
+    n = sum(len(b) for b in blocks)
 
     def one() -> float:
-        lw = writer._LogWriter(path, cfg.controller.law, {}, viz[0] if viz else None)
+        lw = writer._LogWriter(path, cfg.controller.law, {}, viz)
         t0 = time.perf_counter()
-        finite = writer._all_finite(packed[1], packed[2])
-        for head, arrays in writer._unpack(*packed):
-            lw.row(head, arrays, finite)
+        writer.write_ring_rows(lw, layout, blocks, reasons)
         lw.finish()
-        return (time.perf_counter() - t0) / len(rows)
+        return (time.perf_counter() - t0) / n
 
     return measure_runs(one, max(repeat, 5))["median"] * 1e6
 
 
-def bench_recording(repeat: int) -> dict[str, Any]:
-    """Recording overhead per iteration: McapRecorder vs NullSink on the same 180 deg loop."""
-    from spjctl.record import McapRecorder
-    from spjctl.sink import NullSink
+class _InCall:
+    """A sink in front of the recorder that sums the time spent inside its calls (what the
+    loop's thread spends in recording, without the other core's contention)."""
 
+    def __init__(self, rec: Any) -> None:
+        self.rec, self.seconds = rec, 0.0
+
+    def iteration(self, r: Any) -> None:
+        t0 = time.perf_counter()
+        self.rec.iteration(r)
+        self.seconds += time.perf_counter() - t0
+
+    def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
+        t0 = time.perf_counter()
+        self.rec.event(t, kind, data)
+        self.seconds += time.perf_counter() - t0
+
+
+def _paired_recording(cfg: RunConfig, tmp: Path, pairs: int) -> dict[str, Any]:
+    """Loop iteration with the recorder (writer process) vs NullSink, interleaved: each recorded
+    run between two unrecorded ones, so drifting machine load hits both alike; the cost is the
+    median of the differences. Then three more recorded runs timing the calls themselves."""
+    from spjctl.driver import make_driver
+    from spjctl.loop import run_loop
+    from spjctl.record import McapRecorder
+
+    n_run = [0]
+
+    iterations: list[int] = []
+
+    def one(record: bool, in_call: bool = False) -> tuple[float, float]:
+        n_run[0] += 1
+        drv = make_driver(cfg)
+        rec = McapRecorder(tmp / f"r{n_run[0]}.mcap", cfg, drv.info) if record else None
+        sink = _InCall(rec) if in_call else rec
+        try:
+            t0 = time.perf_counter()
+            res = run_loop(cfg, drv, sink)
+            dt = time.perf_counter() - t0
+        finally:
+            if rec is not None:
+                rec.close()
+            drv.close()
+        n = res.metrics.iterations
+        iterations.append(n)
+        return dt / n, (sink.seconds / n if isinstance(sink, _InCall) else 0.0)
+
+    one(False), one(True)  # warm: imports, the writer process's fork, its ring slot
+    nulls, recs, diffs = [], [], []
+    for _ in range(pairs):
+        a, b, c = one(False)[0], one(True)[0], one(False)[0]
+        nulls.append((a + c) / 2)
+        recs.append(b)
+        diffs.append(b - (a + c) / 2)
+    in_call = statistics.median(one(True, True)[1] for _ in range(3))
+    n_med = statistics.median(nulls)
+    over = statistics.median(diffs)
+    return {
+        "iterations": statistics.median(iterations),
+        "pairs": pairs,
+        "iteration_null_us": n_med * 1e6,
+        "iteration_recording_us": statistics.median(recs) * 1e6,
+        "overhead_us": over * 1e6,
+        "overhead_fraction": over / n_med,
+        "overhead_us_each": [round(d * 1e6, 1) for d in diffs],
+        "in_call_us": in_call * 1e6,
+    }
+
+
+def bench_recording(repeat: int) -> dict[str, Any]:
+    """Recording cost per loop iteration, McapRecorder (writer process) vs NullSink, paired: the
+    180 deg case held for RECORDING_HELD_ITERATIONS (the headline) and the plain 180 deg episode
+    (176 iterations: the final safety stop's sync weighs more); the writer process's work."""
+    from spjctl.record import McapRecorder
+
+    held = _episode_cfg([f"loop.max_iterations={RECORDING_HELD_ITERATIONS}", "loop.threshold=1e-300"])
     cfg = _episode_cfg()
     with tempfile.TemporaryDirectory() as tmp:
         from spjctl.driver import make_driver
@@ -681,49 +772,22 @@ def bench_recording(repeat: int) -> dict[str, Any]:
         info = make_driver(cfg)
         drv_info = info.info
         info.close()
-        path = Path(tmp) / "bench.mcap"
-
-        class _Null(NullSink):
-            def close(self) -> None:
-                pass
-
-        def null() -> float:
-            s, n, _ = _timed_loop(cfg, _Null)
-            return s / n
-
-        def rec() -> float:
-            s, n, _ = _timed_loop(cfg, lambda: McapRecorder(path, cfg, drv_info))
-            return s / n
+        tmpd = Path(tmp)
+        out = _paired_recording(held, tmpd, max(repeat, 9))
+        out["episode"] = _paired_recording(cfg, tmpd, max(repeat, 15))
+        path = tmpd / "bench.mcap"
 
         def open_close() -> float:
             t0 = time.perf_counter()
-            McapRecorder(path, cfg, drv_info).close()
+            McapRecorder(path, cfg, drv_info, overwrite=True).close()
             return time.perf_counter() - t0
 
-        rec()
-        # Paired samples: each recorded run between two unrecorded ones, so drifting
-        # machine load hits both alike; the overhead is the median of the differences.
-        nulls, recs, diffs = [], [], []
-        for _ in range(max(repeat, 15)):
-            a, b, c = null(), rec(), null()
-            nulls.append((a + c) / 2)
-            recs.append(b)
-            diffs.append(b - (a + c) / 2)
-        size = path.stat().st_size
         oc = measure_runs(open_close, repeat)
-        writer_us = _writer_side_us(cfg, drv_info, Path(tmp) / "writer.mcap", repeat)
-    n_med, r_med = statistics.median(nulls), statistics.median(recs)
-    over = statistics.median(diffs)
-    return {
-        "iteration_null_us": n_med * 1e6,
-        "iteration_recording_us": r_med * 1e6,
-        "overhead_us": over * 1e6,
-        "overhead_fraction": over / n_med,
-        "open_close_ms": oc["median"] * 1e3,
-        "writer_process_us": writer_us,
-        "log_bytes": size,
-        "repeats": repeat,
-    }
+        out["writer_process_us"] = _writer_side_us(held, tmpd / "writer.mcap", repeat)
+        out["log_bytes_held"] = max((p.stat().st_size for p in tmpd.glob("r*.mcap")), default=0)
+    out["open_close_ms"] = oc["median"] * 1e3
+    out["repeats"] = repeat
+    return out
 
 
 def bench_replay(repeat: int) -> dict[str, Any]:
@@ -1024,10 +1088,19 @@ def render(result: dict[str, Any]) -> list[Any]:
         rc = result["recording"]
         ok = rc["overhead_fraction"] < TARGETS["recording_fraction"]
         t.add_row(
-            "recording cost per iteration (MCAP vs NullSink)",
-            f"{rc['overhead_us']:.0f} µs = {100 * rc['overhead_fraction']:.1f} % of {rc['iteration_null_us']:.0f} µs",
+            f"recording cost per iteration, paired (recorded vs NullSink, 180° held {rc['iterations']:.0f} it)",
+            f"{rc['overhead_us']:.1f} µs = {100 * rc['overhead_fraction']:.1f} % of {rc['iteration_null_us']:.0f} µs",
             f"< 10 % {_mark(ok)}",
         )
+        t.add_row("  inside the recorder's calls (loop thread)", f"{rc['in_call_us']:.1f} µs", "")
+        if "episode" in rc:
+            ep = rc["episode"]
+            frac, null_us = 100 * ep["overhead_fraction"], ep["iteration_null_us"]
+            t.add_row(
+                f"  same, the 180° episode ({ep['iterations']:.0f} it)",
+                f"{ep['overhead_us']:.1f} µs = {frac:.1f} % of {null_us:.0f} µs (in calls {ep['in_call_us']:.1f} µs)",
+                "",
+            )
         t.add_row("  recorder open + finalize", f"{rc['open_close_ms']:.1f} ms", "")
         if "writer_process_us" in rc:
             w_us, it_us = rc["writer_process_us"], rc["iteration_null_us"]

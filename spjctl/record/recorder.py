@@ -23,6 +23,7 @@ import os
 import signal
 import stat
 import time
+import weakref
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -33,19 +34,32 @@ import orjson
 from spjctl.config import RunConfig, config_to_dict
 from spjctl.driver import DriverInfo
 from spjctl.kinematics import DHChain, URDFChain, chain_to_dict
+from spjctl.record.ring import HEADER_BYTES, RowLayout, RowRing
 from spjctl.record.schemas import SCHEMA_VERSION, T_EVENT, T_IMAGE, _dumps, _ns, clean, versions
 from spjctl.record.writer import (
     _all_finite,
     _flat,
     _image_payload,
-    _jpeg,
     _LogWriter,
     _pack,
     _unpack,
     _writer_process,
     error_text,
+    record_row,
+    write_ring_rows,
 )
 from spjctl.sink import IterationRecord, RecordError
+
+#: The recorders open in this process (a forked child's copies are told they are copies).
+_OPEN: weakref.WeakSet[McapRecorder] = weakref.WeakSet()
+
+
+def _after_fork_in_child() -> None:
+    for rec in list(_OPEN):
+        rec._forked()
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 class LogExistsError(FileExistsError):
@@ -135,7 +149,9 @@ class McapRecorder:
 
     CLOSE_TIMEOUT_S = 60.0
     SYNC_TIMEOUT_S = 10.0  # a safety_stop waits this long, at most, to be on disk
-    MAX_PENDING = 256  # iterations queued at most (memory; a drain costs less per iteration in bulk)
+    INLINE_ROWS = 256  # the inline writer's ring: encoded in bulk when full (or at a drain)
+    #: A full ring waits for the writer process while it frees rows; this long without any: failed.
+    RING_STALL_S = 1.0
     LIVE_PERIOD_S = 0.1  # with --live: a viewer sees the run 10 times a second
 
     def __init__(
@@ -197,8 +213,18 @@ class McapRecorder:
         self._failed: str | None = None
         self._raised = False
         self._closed = False
+        self._in_child = False  # a copy of this recorder in a forked child (it writes nothing)
+        layout = RowLayout(info.n_joints, len(viz["s_star"]) // 2)
+        self._slot: int | None = None
+        self._reasons = [""]  # the inline writer's reason ids (the writer process keeps its own)
         try:
             self._proc = _writer_process() if getattr(cfg.record, "writer", "inline") == "process" else None
+            got = None if self._proc is None else self._proc.ring(layout)
+            if got is None:  # no child here, or every slot of its arena in use: write inline
+                self._proc = None
+                self._ring = RowRing(layout, bytearray(HEADER_BYTES + 8 * layout.width * self.INLINE_ROWS))
+            else:
+                self._slot, self._ring = got
             self._lw: _LogWriter | None = None
             if self._proc is None:
                 self._lw = _LogWriter(self.path, self.law, meta, viz)
@@ -206,25 +232,27 @@ class McapRecorder:
                 with self._proc.lock:
                     self._rid = self._proc.next_id
                     self._proc.next_id += 1
+                spec = (self._slot, *layout.as_tuple(), self.flush_period)
                 with _signals_held():
-                    self._proc.send(("o", self._rid, str(self.path), self.law, meta, viz))
+                    self._proc.send(("o", self._rid, str(self.path), self.law, meta, viz, spec))
                 if live is not None:  # the server must be up (or its error known) before the run
                     self._sync()
                     if self._failed is not None:
                         raise LiveServerError(self._failed)
         except BaseException:
+            if self._proc is not None and self._slot is not None and self._failed is None:
+                self._proc.give_back(self._slot)  # never sent, or the live server refused: unused
             self._release()
             raise
         self._wall_clock = wall_clock
         self._last_flush = time.monotonic()
         self._t = 0.0
-        self._t_sent: float | None = None  # run time of the last drain (first iteration's at first)
-        self._w_sent = self._last_flush  # wall time of the last drain
+        self._t_sent: float | None = None  # run time of the last check (first iteration's at first)
+        self._w_sent = self._last_flush  # wall time of the last check
         self._send_period = self.flush_period / 2
         if live is not None:  # a viewer sees the run LIVE_PERIOD_S after it happens, at most
             self._send_period = min(self._send_period, self.LIVE_PERIOD_S)
-        self._target_M: np.ndarray | None = None
-        self._pending: list[IterationRecord] = []
+        _OPEN.add(self)
 
     @property
     def writer(self) -> str:
@@ -238,41 +266,113 @@ class McapRecorder:
 
     # -- Sink -------------------------------------------------------------
     def iteration(self, rec: IterationRecord) -> None:
-        """Queue one iteration; it is encoded and written at the next drain.
-
-        Encoding in bulk, at most every ``record.flush_period_s`` (or 256
-        iterations), costs less than half of encoding each iteration between
-        the simulator's and the solver's calls (measured: the per-iteration
-        path cost ~50 us inside the loop against ~18 us in isolation). The
-        records hold the loop's own arrays, which the loop never mutates.
-        Raises :class:`RecordError` (once) when the log cannot be written.
-        """
+        """Copy one iteration's numbers into the next row of the ring (no objects kept: see
+        :mod:`spjctl.record.ring`); the writer process reads them from there on its own and
+        encodes them, the inline writer at the next drain. A row the ring cannot carry (a
+        frame to log, another dtype) goes the slow way, in order. Every half
+        ``record.flush_period_s`` of wall or run time the writer's health is checked.
+        Raises :class:`RecordError` (once) when the log cannot be written."""
         if self._failed is not None:
             self._raise_once()
             return
-        t = rec.obs.t
+        obs = rec.obs
+        t = obs.t
         self._t = t
         if self._wall_clock:
             self._wall(t)
+        ring = self._ring
+        if ring.count - ring.freed >= ring.capacity and ring.full():
+            self._room()
+            if self._failed is not None:
+                self._raise_once()
+                return
+        if obs.image is not None and self.image_every and rec.k % self.image_every == 0:
+            self._slow(rec)  # a frame to encode (JPEG) and send
+        else:
+            put = ring.put(rec)
+            if put is not True:
+                if put is not False:  # a reason string not seen before: its id first
+                    self._new_reason(put)
+                    put = ring.put(rec)
+                if put is not True:
+                    self._slow(rec)
         if self._t_sent is None:
             self._t_sent = t
-        self._pending.append(rec)
-        if rec.obs.image is not None:
-            self._drain()  # frames are large: do not hold them
         now = time.monotonic()
-        if len(self._pending) >= self.MAX_PENDING or now - self._last_flush >= self.flush_period:
-            self._drain(("f",))
-            self._last_flush = self._w_sent = now
-            self._t_sent = t
-        elif t - self._t_sent >= self._send_period or now - self._w_sent >= self._send_period:
-            # Half a period of the run's own time (faster than real time in a simulation) or
-            # of wall time: hand it to the writer process, which finalizes it if this process
-            # dies, so a kill loses < flush_period_s of either; inline, only a closed chunk
-            # survives a kill.
-            self._drain() if self._lw is None else self._drain(("f",))
+        if now - self._w_sent >= self._send_period:
             self._t_sent, self._w_sent = t, now
+            self._periodic(now, True)
+        elif t - self._t_sent >= self._send_period:
+            self._t_sent = t
+            self._periodic(now, False)
         if self._failed is not None:
             self._raise_once()
+
+    def _periodic(self, now: float, wall: bool) -> None:
+        """Every half ``flush_period_s`` of run time or (``wall``) of wall time. Inline: encode
+        the rows and close the chunk (only a closed chunk survives a kill). Process: the writer
+        reads and flushes on its own; its failure flag and the file are looked at, and on the
+        wall clock whether it lives (system calls that cost more than a row's copy)."""
+        if self._lw is not None:
+            self._drain(("f",))
+            self._last_flush = now
+        elif wall or self._ring.failed():
+            self._check()
+        else:
+            self._check_file()
+
+    def _check(self) -> None:
+        """The writer process's errors (disk full...), its death, the file's deletion."""
+        proc = self._proc
+        assert proc is not None
+        try:
+            with proc.lock:
+                proc.poll()
+        except (OSError, EOFError) as exc:
+            self._fail(f"the log writer process died (pid {proc.pid}; {error_text(exc)})")
+            return
+        err = proc.errors.get(self._rid)
+        if err is not None:
+            self._fail(f"cannot write the log: {err}")
+        elif not proc.alive():
+            self._fail(f"the log writer process died (pid {proc.pid})")
+        else:
+            self._check_file()
+
+    def _room(self) -> None:
+        """The ring is full. Inline: encode it. Process: wait for the writer, which is behind
+        (a loaded machine); as long as it makes progress the loop waits, never drops a row;
+        a writer that frees nothing for RING_STALL_S fails the log (record_failed)."""
+        ring = self._ring
+        if self._lw is not None:
+            self._drain()
+            return
+        last, since = ring.freed, time.monotonic()
+        while ring.full():
+            self._check()
+            if self._failed is not None:
+                return
+            now = time.monotonic()
+            if ring.freed != last:
+                last, since = ring.freed, now
+            elif now - since >= self.RING_STALL_S:
+                self._fail(
+                    f"the log writer process (pid {self._proc.pid}) wrote nothing for {self.RING_STALL_S:g} s "  # type: ignore[union-attr]
+                    f"with its ring of {ring.capacity} rows full"
+                )
+                return
+            time.sleep(0.0005)
+
+    def _new_reason(self, text: str) -> None:
+        ring = self._ring
+        ring.reasons[text] = len(ring.reasons)
+        if self._lw is not None:
+            self._reasons.append(text)
+        else:
+            self._drain(("r", text))
+
+    def _slow(self, rec: IterationRecord) -> None:
+        self._drain(rows=[record_row(rec, self._ring, self.image_every)])
 
     def _wall(self, t: float) -> None:
         """A run on a wall clock: before its first message, tell the writer the wall-clock ns
@@ -280,32 +380,9 @@ class McapRecorder:
         self._wall_clock = False
         self._drain(("w", time.time_ns() - _ns(t)))
 
-    def _row(self, rec: IterationRecord) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
-        """The numbers of one record, and what only this side can decide: whether the
-        target's transform goes out (the target does not move: once, and again if it ever
-        changes; Foxglove keeps the latest transform of each frame) and the frame's JPEG."""
-        obs, out = rec.obs, rec.out
-        fMc, fMo = obs.fMc_true, None
-        if fMc is not None and obs.fMo_true is not None and obs.fMo_true is not self._target_M:
-            fMo = self._target_M = obs.fMo_true
-        image = None
-        if obs.image is not None and self.image_every and rec.k % self.image_every == 0:
-            jpg = _jpeg(obs.image)
-            image = None if jpg is None else (jpg, obs.corners_px)
-        if out is None:
-            head = (rec.k, obs.t, obs.valid, obs.reason, None, image)
-            qdot = None
-        else:
-            o = (out.sigma, out.mode, out.lam, out.delta, out.err_norm, out.err_inf, out.cond, out.rank,
-                 out.tie_break)
-            head = (rec.k, obs.t, obs.valid, obs.reason, o, image)
-            qdot = out.qdot
-        return head, (obs.q, obs.s, obs.Z, obs.cMo, rec.eJe, obs.cMo_true, qdot, rec.applied, fMc, fMo)
-
     def _fail(self, why: str) -> None:
         if self._failed is None:
             self._failed = f"{self.path}: {why}"
-            self._pending = []
 
     def _raise_once(self) -> None:
         if not self._raised:
@@ -317,23 +394,28 @@ class McapRecorder:
         if self._fd is not None and os.fstat(self._fd).st_nlink == 0:
             self._fail("the log file was deleted while recording")
 
-    def _drain(self, *tail: tuple[Any, ...]) -> None:
-        """Write (or send) the queued iterations, then the ``tail`` operations, in order."""
+    def _drain(self, *tail: tuple[Any, ...], rows: list[Any] | None = None) -> None:
+        """Write (or send) the ring's rows, then ``rows`` (slow-path rows), then the ``tail``
+        operations, in order."""
         if self._failed is not None:
             return
         with _signals_held():
-            self._drain_now(tail)
+            self._drain_now(rows or [], tail)
 
-    def _drain_now(self, tail: tuple[tuple[Any, ...], ...]) -> None:
-        pending, self._pending = self._pending, []
-        rows = [self._row(rec) for rec in pending]
+    def _drain_now(self, rows: list[Any], tail: tuple[tuple[Any, ...], ...]) -> None:
+        ring = self._ring
         if self._lw is not None:
             try:
-                # The writer process's own path (pack, one finiteness check, unpack): same bytes.
-                heads, sizes, blob = _pack(rows)
-                finite = _all_finite(sizes, blob)
-                for head, arrays in _unpack(heads, sizes, blob):
-                    self._lw.row(head, arrays, finite)
+                done = int(ring.counters[1])
+                if ring.count > done:
+                    write_ring_rows(self._lw, ring.layout, ring.block(done, ring.count), self._reasons)
+                    ring.done(ring.count)
+                if rows:
+                    # The writer process's path for these (pack, one finiteness check, unpack).
+                    heads, sizes, blob = _pack(rows)
+                    finite = _all_finite(sizes, blob)
+                    for head, arrays in _unpack(heads, sizes, blob):
+                        self._lw.row(head, arrays, finite)
                 for op in tail:
                     self._lw.apply(op)
                 self._lw.check()
@@ -342,12 +424,12 @@ class McapRecorder:
                 with contextlib.suppress(Exception):
                     self._lw.finish()
                 return
-        elif rows or tail:
+        else:
             proc = self._proc
             assert proc is not None
             heads, sizes, blob = _pack(rows)
             try:
-                proc.send(("b", self._rid, heads, sizes, blob, tail))
+                proc.send(("b", self._rid, ring.count, heads, sizes, blob, tail))
                 with proc.lock:
                     proc.poll()
             except (OSError, EOFError) as exc:
@@ -387,7 +469,7 @@ class McapRecorder:
         if self._failed is not None:
             return
         try:
-            proc.send(("b", self._rid, [], [], b"", (("s",),)))
+            proc.send(("b", self._rid, self._ring.count, [], [], b"", (("s",),)))
             with proc.lock:
                 err = proc.wait_ack(self._rid, self.SYNC_TIMEOUT_S)
         except (OSError, EOFError, TimeoutError) as exc:
@@ -413,6 +495,9 @@ class McapRecorder:
             self._raise_once()
 
     def _close(self) -> None:
+        _OPEN.discard(self)
+        if self._in_child:
+            return
         if self._lw is not None:
             if self._failed is None:
                 self._drain()
@@ -423,19 +508,26 @@ class McapRecorder:
             return
         proc = self._proc
         assert proc is not None
-        self._drain()  # (nothing once failed)
         if self._failed is not None and not proc.alive():
             return
         with proc.lock:  # one reader of the answers at a time
-            try:
-                proc.send(("b", self._rid, [], [], b"", (("c",),)))
+            try:  # every row committed, then finish
+                proc.send(("b", self._rid, self._ring.count, [], [], b"", (("c",),)))
                 err = proc.wait_ack(self._rid, self.CLOSE_TIMEOUT_S)
             except (OSError, EOFError, TimeoutError) as exc:
                 proc.kill()
                 self._fail(f"the log writer process failed: {error_text(exc)}")
                 return
+        if self._slot is not None:  # acknowledged: the child reads this slot no more
+            proc.give_back(self._slot)
+            self._slot = None
         if err is not None:
             self._fail(f"cannot write the log: {err}")
+
+    def _forked(self) -> None:
+        """This is a forked child's copy: it must never write into its parent's ring or pipe."""
+        self._in_child = True
+        self._fail("a forked child cannot write its parent's log")
 
     def _release(self) -> None:
         if self._fd is not None:

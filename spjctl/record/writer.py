@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from spjctl.geometry import quaternion_from_matrix
+from spjctl.record.ring import RowLayout, RowRing, finite_rows, row_record
 from spjctl.record.schemas import (
     SCHEMAS,
     T_ANNOT,
@@ -536,20 +537,66 @@ def _unpack(heads: list[Any], sizes: list[Any], blob: bytes) -> Any:
         yield head, arrays
 
 
+def record_row(rec: Any, ring: Any, image_every: int) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """The numbers of one :class:`~spjctl.sink.IterationRecord` as :meth:`_LogWriter.row` takes
+    them (the slow path, and the reference the ring's rows are tested against), and what only
+    the loop's side can decide: whether the target's transform goes out (the target does not
+    move: once, and again if it ever changes, tracked in ``ring.target_M``, shared with the
+    ring's rows; Foxglove keeps the latest transform of each frame) and the frame's JPEG."""
+    obs, out = rec.obs, rec.out
+    fMc, fMo = obs.fMc_true, None
+    if fMc is not None and obs.fMo_true is not None and obs.fMo_true is not ring.target_M:
+        fMo = ring.target_M = obs.fMo_true
+    image = None
+    if obs.image is not None and image_every and rec.k % image_every == 0:
+        jpg = _jpeg(obs.image)
+        image = None if jpg is None else (jpg, obs.corners_px)
+    if out is None:
+        head = (rec.k, obs.t, obs.valid, obs.reason, None, image)
+        qdot = None
+    else:
+        o = (out.sigma, out.mode, out.lam, out.delta, out.err_norm, out.err_inf, out.cond, out.rank, out.tie_break)
+        head = (rec.k, obs.t, obs.valid, obs.reason, o, image)
+        qdot = out.qdot
+    return head, (obs.q, obs.s, obs.Z, obs.cMo, rec.eJe, obs.cMo_true, qdot, rec.applied, fMc, fMo)
+
+
+def write_ring_rows(lw: _LogWriter, layout: RowLayout, blocks: list[np.ndarray], reasons: list[str]) -> int:
+    """Encode ring rows (one or two blocks, in order) into ``lw``; how many."""
+    n = 0
+    for blk in blocks:
+        for row, finite in zip(blk, finite_rows(layout, blk).tolist(), strict=True):
+            head, arrays = row_record(layout, row, reasons)
+            lw.row(head, arrays, finite)
+        n += len(blk)
+    return n
+
+
 # ---------------------------------------------------------------------------
 # The writer process: one per process, forked at the first recorder and reused by the
 # next ones (fork costs ~3-5 ms in a process that holds PyBullet; an episode is ~40 ms).
 
 
 class _WriterProcess:
-    """A forked child that encodes, compresses and writes the batches of every recorder of
-    this process, in the order sent (one pipe). It ignores SIGINT/SIGTERM (Ctrl-C reaches
-    the whole process group: the loop's process handles it and closes its recorder) and
-    finalizes every open log when the pipe reaches EOF (the loop's process died)."""
+    """A forked child that encodes, compresses and writes the iterations of every recorder of
+    this process. Each open log has a ring of rows in shared memory (a slot of :attr:`arena`,
+    an anonymous shared mapping made before the fork: no name, nothing left behind by a kill)
+    that the loop fills and the child reads on its own, every :data:`POLL_S`; everything else
+    (opening, events, frames, rare rows, flush, close) comes down one pipe, each message saying
+    how many rows of its log come before it. The child ignores SIGINT/SIGTERM (Ctrl-C reaches
+    the whole process group: the loop's process handles it and closes its recorder) and, when
+    the pipe reaches EOF (the loop's process died), writes every row the loop committed and
+    finalizes every open log."""
+
+    SLOTS = 8  # logs open at once per process with a ring (more: the inline writer)
+    SLOT_BYTES = 4 << 20  # ~3,700 rows of a 6-joint, 4-point run (1.1 KB a row)
 
     def __init__(self) -> None:
+        import mmap
         from multiprocessing.connection import Connection
 
+        # Pages are allocated on first touch; a slot is reused by the next recorder (warm).
+        self.arena = mmap.mmap(-1, self.SLOTS * self.SLOT_BYTES)
         r_ops, w_ops = os.pipe()
         r_ack, w_ack = os.pipe()
         try:  # a whole batch (~1 KB per iteration) fits: the loop never waits on the child
@@ -565,7 +612,8 @@ class _WriterProcess:
                 os.close(w_ops)
                 os.close(r_ack)
                 _close_inherited(r_ops, w_ack)
-                _serve(Connection(r_ops, writable=False), Connection(w_ack, readable=False))
+                _serve(Connection(r_ops, writable=False), Connection(w_ack, readable=False), self.arena,
+                       self.SLOT_BYTES)
             except BaseException:
                 traceback.print_exc()
                 code = 1
@@ -579,8 +627,24 @@ class _WriterProcess:
         self.rx = Connection(r_ack, writable=False)
         self.lock = threading.Lock()
         self.next_id = 0
+        self.free_slots = list(range(self.SLOTS - 1, -1, -1))
         self.errors: dict[int, str] = {}  # rid -> the first error of that log
         self.acks: dict[int, str | None] = {}
+
+    def ring(self, layout: RowLayout) -> tuple[int, RowRing] | None:
+        """A free slot of the arena as an empty ring of ``layout`` (None: all in use)."""
+        with self.lock:
+            if not self.free_slots:
+                return None
+            slot = self.free_slots.pop()
+        ring = RowRing(layout, self.arena, slot * self.SLOT_BYTES, self.SLOT_BYTES)
+        ring.reset()
+        return slot, ring
+
+    def give_back(self, slot: int) -> None:
+        """The slot's log was closed and acknowledged: the child reads it no more."""
+        with self.lock:
+            self.free_slots.append(slot)
 
     def alive(self) -> bool:
         if self.owner != os.getpid():
@@ -644,57 +708,153 @@ def _close_inherited(*keep: int) -> None:
     os.closerange(lo, 1 << 16)
 
 
-def _serve(rx: Any, tx: Any) -> None:
+#: How often the writer process looks at the rings when no message wakes it (a live viewer
+#: sees a row this late at most, plus its encoding): every POLL_BUSY_S while rows come in (a
+#: safety stop then waits for only a few rows to be encoded), POLL_S when none came.
+POLL_S = 0.02
+POLL_BUSY_S = 0.002
+
+
+class _OpenLog:
+    """The writer process's side of one open log: its writer, its ring and how far it got,
+    the reason strings the loop named, its flush clock (the open chunk is closed at least
+    every ``flush_period_s`` of wall time while rows come in)."""
+
+    def __init__(self, w: _LogWriter, ring: RowRing | None, flush_period: float) -> None:
+        self.w, self.ring = w, ring
+        self.done = 0
+        self.reasons = [""]
+        self.flush_period = flush_period
+        self.flushed_at = time.monotonic()
+        self.dirty = False
+
+    def catch_up(self, upto: int) -> None:
+        """Encode the ring's rows up to ``upto`` (committed by the loop), then free them."""
+        ring = self.ring
+        if ring is None or upto <= self.done:
+            return
+        write_ring_rows(self.w, ring.layout, ring.block(self.done, upto), self.reasons)
+        self.done = upto
+        ring.done(upto)
+        self.dirty = True
+
+    def apply(self, op: tuple[Any, ...]) -> None:
+        if op[0] == "r":  # the id of a reason string (the next one)
+            self.reasons.append(op[1])
+            return
+        self.w.apply(op)
+        if op[0] == "f":
+            self.flushed_at, self.dirty = time.monotonic(), False
+        elif op[0] == "m":
+            self.dirty = True
+
+    def flush_due(self, now: float) -> float:
+        """Flush if the period has passed with rows unflushed; seconds until the next is due."""
+        if not self.dirty:
+            return self.flush_period
+        left = self.flushed_at + self.flush_period - now
+        if left <= 0:
+            self.w.flush()
+            self.flushed_at, self.dirty = now, False
+            return self.flush_period
+        return left
+
+
+def _serve(rx: Any, tx: Any, arena: Any = None, slot_bytes: int = 0) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # The parent's objects were copied by fork: never collect (and finalize) any of them here.
     gc.freeze()
-    writers: dict[int, _LogWriter] = {}
+    logs: dict[int, _OpenLog] = {}
     errors: dict[int, str] = {}
-    while True:
-        try:
-            msg = pickle.loads(rx.recv_bytes())
-        except EOFError:
-            break
+
+    def failed(rid: int, exc: BaseException) -> None:
+        first = rid not in errors
+        errors.setdefault(rid, error_text(exc))
+        lg = logs.pop(rid, None)
+        if lg is not None:
+            if lg.ring is not None:
+                lg.ring.fail()
+            with contextlib.suppress(Exception):
+                lg.w.finish()
+        if first:  # tell the loop at once: a run that cannot be recorded must stop
+            with contextlib.suppress(OSError):
+                tx.send_bytes(pickle.dumps(("e", rid, errors[rid])))
+
+    def handle(msg: tuple[Any, ...]) -> None:
         rid = msg[1]
         closing = syncing = False
         try:
             if msg[0] == "o":
-                writers[rid] = _LogWriter(Path(msg[2]), msg[3], msg[4], *msg[5:])
+                _, _, path, law, meta, viz, ring_spec = msg
+                ring = None
+                flush_period = 1.0
+                if ring_spec is not None:
+                    slot, n_joints, n_points, flush_period = ring_spec
+                    ring = RowRing(RowLayout(n_joints, n_points), arena, slot * slot_bytes, slot_bytes)
+                logs[rid] = _OpenLog(_LogWriter(Path(path), law, meta, viz), ring, flush_period)
             else:
-                _, _, heads, sizes, blob, tail = msg
+                _, _, upto, heads, sizes, blob, tail = msg
                 closing = any(op[0] == "c" for op in tail)
                 syncing = any(op[0] == "s" for op in tail)  # the sender waits until this is written
-                w = writers.get(rid)
-                if w is not None:
-                    finite = _all_finite(sizes, blob)
-                    for head, arrays in _unpack(heads, sizes, blob):
-                        w.row(head, arrays, finite)
+                lg = logs.get(rid)
+                if lg is not None:
+                    lg.catch_up(upto)  # the rows before this message first
+                    if heads:
+                        finite = _all_finite(sizes, blob)
+                        for head, arrays in _unpack(heads, sizes, blob):
+                            lg.w.row(head, arrays, finite)
+                        lg.dirty = True
                     for op in tail:
-                        w.apply(op)
-                    w.check()  # a write error inside the SDK's log() raises nowhere else
+                        lg.apply(op)
+                    lg.w.check()  # a write error inside the SDK's log() raises nowhere else
         except Exception as exc:
-            first = rid not in errors
-            errors.setdefault(rid, error_text(exc))
-            w = writers.pop(rid, None)
-            if w is not None:
-                with contextlib.suppress(Exception):
-                    w.finish()
-            if first:  # tell the loop at once: a run that cannot be recorded must stop
-                with contextlib.suppress(OSError):
-                    tx.send_bytes(pickle.dumps(("e", rid, errors[rid])))
+            failed(rid, exc)
         if closing:
-            writers.pop(rid, None)
-            try:
+            logs.pop(rid, None)
+            with contextlib.suppress(OSError):
                 tx.send_bytes(pickle.dumps(("a", rid, errors.pop(rid, None))))
-            except OSError:
-                pass
         elif syncing:  # answered like a close, the log stays open
             with contextlib.suppress(OSError):
                 tx.send_bytes(pickle.dumps(("a", rid, errors.get(rid))))
-    for w in writers.values():  # the loop's process is gone: finalize what it sent
+
+    eof = False
+    timeout: float | None = None
+    while not eof:
+        ready = rx.poll(timeout)
+        # The rings' counters before the messages: a row committed before this read was
+        # committed after every message sent before it, which the drain below takes first.
+        counts = [(rid, lg.ring.committed()) for rid, lg in logs.items() if lg.ring is not None]
+        while ready:
+            try:
+                msg = pickle.loads(rx.recv_bytes())
+            except EOFError:
+                eof = True
+                break
+            handle(msg)
+            ready = rx.poll(0)
+        busy = False
+        for rid, upto in counts:
+            lg = logs.get(rid)
+            if lg is not None and upto > lg.done:
+                busy = True
+                try:
+                    lg.catch_up(upto)
+                    lg.w.check()
+                except Exception as exc:
+                    failed(rid, exc)
+        now = time.monotonic()
+        timeout = None if not logs else POLL_BUSY_S if busy else POLL_S
+        for rid, lg in list(logs.items()):
+            try:
+                timeout = min(timeout, lg.flush_due(now))  # type: ignore[type-var]
+            except Exception as exc:
+                failed(rid, exc)
+    for lg in logs.values():  # the loop's process is gone: write what it committed, finalize
         with contextlib.suppress(Exception):
-            w.finish()
+            if lg.ring is not None:
+                lg.catch_up(lg.ring.committed())
+            lg.w.finish()
 
 
 _PROC: _WriterProcess | None = None
