@@ -332,8 +332,6 @@ def test_close_is_best_effort_every_step_runs_and_each_failure_is_named(tmp_path
 
         return call
 
-    transport_arm = arm.transport.arm
-    assert transport_arm is not None
     arm.session.CloseSession = fails("CloseSession")  # a wheel whose CloseSession does not swallow errors
     arm.router.SetActivationStatus = fails("SetActivationStatus")
     arm.transport.disconnect = fails("disconnect")
