@@ -4,9 +4,12 @@
   ``kortex_api`` the adapter uses, and the loader of the real package;
 * :mod:`drivers.kortex.adapter` - the driver over any ``KortexApi`` (entry point ``kortex``);
 * :mod:`drivers.kortex.fake` - a ``KortexApi`` with the real API's semantics and a simulated arm
-  behind it (entry point ``kortex-fake``).
+  behind it (entry point ``kortex-fake``): its client stubs; the messages, enums and exceptions are
+  :mod:`drivers.kortex.fake_messages`, the arm and its network :mod:`drivers.kortex.fake_arm`
+  (``drivers.kortex.fake`` re-exports both).
 
-Import direction: adapter -> transport, fake -> transport (+ adapter for its entry point).
+Import direction: adapter -> transport; fake_messages -> transport; fake_arm -> fake_messages;
+fake -> fake_arm, fake_messages, transport (+ adapter for its entry point).
 The package imports nothing at load time; the two entry points are re-exported lazily.
 """
 
