@@ -135,86 +135,173 @@ def _address(value: Any) -> str:
 Address = Annotated[str, PlainValidator(_address), WithJsonSchema({"type": "string"})]
 
 
+#: Bounds of the law parameters (checked at load; a value beyond them is a typo, and past ~1e150
+#: the interaction matrix products overflow and the pseudo-inverse fails on non-finite entries).
+#: A part-Jacobian sensitivity alpha (19)-(20) scales the roll speed as 1/alpha (Table 2: v·alpha
+#: is nearly constant; the paper uses 0.75..1.5): 1e-3..1e3 is six decades of speed scaling.
+SENSITIVITY_MIN, SENSITIVITY_MAX = 1e-3, 1e3
+#: A gain lambda (1/s): the discrete loop needs lambda·dt < 2 to converge at all (the paper uses
+#: 0.5..3); 1000 1/s already needs dt < 2 ms.
+GAIN_MAX = 1000.0
+
+
 class GainConfig(_Model):
     """Constant gain ``lam`` or the adaptive gain (24) ``(lam0, lam_inf, slope0)``."""
 
-    kind: Literal["constant", "adaptive"] = "adaptive"
-    lam: float = Field(0.5, gt=0)
-    lam0: float = Field(3.0, gt=0)
-    lam_inf: float = Field(0.3, gt=0)
-    slope0: float = Field(10.0, ge=0)
-    #: Input x of (24): "feature_error" = |e|_inf (the paper's text),
-    #: "joint_command" = |J^+ e|_inf of the task Jacobian in use (default: the roll-first
-    #: iteration counts closest to the paper's Table 1, SPEC section 2),
-    #: "visp" = ViSP's vpAdaptiveGain input, factor * |J^+ e|_inf (2|J_sm^+ e|_inf for ESM);
-    #: the paper-table experiments use "visp": it reproduces the paper's peak speeds and
-    #: energies (docs/RESULTS.md).
-    input: Literal["feature_error", "joint_command", "visp"] = "joint_command"
+    kind: Literal["constant", "adaptive"] = Field(
+        "adaptive", description="constant: lambda = lam; adaptive: lambda_adp(x) of (24) from lam0, lam_inf, slope0"
+    )
+    lam: float = Field(0.5, gt=0, le=GAIN_MAX, description="constant gain lambda of (17) (1/s), 0 < lam <= 1000")
+    lam0: float = Field(
+        3.0, gt=0, le=GAIN_MAX,
+        description="adaptive gain (24): lambda_0, the gain at x = 0 (1/s); >= lam_inf when slope0 > 0; <= 1000",
+    )
+    lam_inf: float = Field(
+        0.3, gt=0, le=GAIN_MAX, description="adaptive gain (24): lambda_inf, the gain as x -> infinity (1/s); <= 1000"
+    )
+    slope0: float = Field(
+        10.0, ge=0, le=1e4,
+        description="adaptive gain (24): lambda'_0, the slope magnitude of lambda at x = 0 (1/s per unit of x); "
+        "0 = constant lam0; <= 1e4 (the paper uses 10)",
+    )
+    input: Literal["feature_error", "joint_command", "visp"] = Field(
+        "joint_command",
+        description="x of (24): feature_error = |e|_inf (the paper's text); joint_command = |J^+ e|_inf of the task "
+        "Jacobian in use (default: roll-first counts closest to Table 1, SPEC section 2); visp = ViSP's "
+        "vpAdaptiveGain input, factor x |J^+ e|_inf (2 |J_sm^+ e|_inf for ESM; the paper-table experiments use it)",
+    )
+
+    @model_validator(mode="after")
+    def _monotone(self) -> GainConfig:
+        # (24) with lam0 < lam_inf and slope0 > 0: (lam0 - lam_inf) exp(+slope0 x / |lam0 - lam_inf|)
+        # grows without bound and the gain turns negative: the loop would drive the error up.
+        if self.kind == "adaptive" and self.slope0 > 0 and self.lam0 < self.lam_inf:
+            raise ValueError(
+                f"lam0 {self.lam0:g} < lam_inf {self.lam_inf:g}: the adaptive gain (24) turns negative for large "
+                "errors (give lam0 >= lam_inf, or slope0 0)"
+            )
+        return self
 
 
 class PartJacobianEntry(_Model):
     """One sensitivity of the part Jacobian (20): joint (1-based) -> twist axis."""
 
-    joint: int = Field(ge=1, le=64)
-    axis: Literal["vx", "vy", "vz", "wx", "wy", "wz"] = "wz"
-    value: float = 1.0
+    joint: int = Field(ge=1, le=64, description="joint of the sensitivity, 1-based (1..the arm's joint count)")
+    axis: Literal["vx", "vy", "vz", "wx", "wy", "wz"] = Field(
+        "wz", description="end-effector twist row of J_p^e (19)-(20) the joint drives (wz: roll about the optical axis)"
+    )
+    value: float = Field(
+        1.0, ge=-SENSITIVITY_MAX, le=SENSITIVITY_MAX,
+        description="sensitivity (a, b, c, gamma, beta or alpha of (20)); the joint speed scales as 1/|value| "
+        "(Table 2); 1e-3 <= |value| <= 1e3, sign = direction",
+    )
 
     @field_validator("value")
     @classmethod
     def _nonzero(cls, v: float) -> float:
         if v == 0.0:
             raise ValueError("must not be 0 (a zero sensitivity selects nothing)")
+        if abs(v) < SENSITIVITY_MIN:
+            raise ValueError(f"|value| must be >= {SENSITIVITY_MIN:g} (the joint speed scales as 1/|value|)")
         return v
 
 
 class TieBreakConfig(_Model):
     """Exit from the 180 deg ties of roll-first mode (spjctl.tiebreak, laws.spj)."""
 
-    #: Floor of the roll command when the tie break fires, kappa |e| / |a|; 0 disables it.
-    kappa: float = Field(0.05, ge=0, description="0 disables the tie break")
-    #: A round-off tie: |a.e| <= tol |a| |e| (the law's own roll command is round-off).
-    tol: float = Field(1e-12, ge=0)
-    #: A goal tie: |delta| within this of 180 deg (both turns equally long to within it).
-    band_deg: float = Field(0.25, ge=0)
-    #: A turn is feasible when the goal's joint vector keeps this distance from the limits.
-    margin_deg: float = Field(1.0, ge=0)
-    #: Camera roll direction about +z (optical axis) when both turns tie in length and margin.
-    direction: Literal[1, -1] = 1
-    #: "ties" (spjctl.tiebreak); "band": the rule before issue 13, which fired while
-    #: |a.e| < kappa |a| |e| (within ~2 deg of 180 deg) in the direction of -sign(delta), or
-    #: `direction` within band_deg of 180 deg. Kept so that older logs replay exactly (their
-    #: recorded config has no tie_break.tol; replay reads them with this rule).
-    rule: Literal["ties", "band"] = "ties"
+    kappa: float = Field(
+        0.05, ge=0, le=1,
+        description="roll command floor kappa |e| / |a| when the tie break fires (a: J_sp's roll column); "
+        "0 disables the tie break; <= 1 (|e| / |a| is the largest command the law itself can give)",
+    )
+    tol: float = Field(
+        1e-12, ge=0, lt=1,
+        description="round-off tie when |a.e| <= tol |a| |e| (the law's own roll command is round-off); "
+        "< 1 (|a.e| <= |a| |e| always: 1 would make every step a tie)",
+    )
+    band_deg: float = Field(
+        0.25, ge=0, le=180,
+        description="goal tie when |delta| is within this of 180 deg (deg): both turns equally long to within it",
+    )
+    margin_deg: float = Field(
+        1.0, ge=0, le=180,
+        description="a turn is feasible when the goal's joint vector keeps this distance from the joint limits (deg)",
+    )
+    direction: Literal[1, -1] = Field(
+        1, description="camera roll direction about +z (optical axis) when both turns tie in length and margin"
+    )
+    rule: Literal["ties", "band"] = Field(
+        "ties",
+        description="ties (spjctl.tiebreak); band: the rule before issue 13 (fires while |a.e| < kappa |a| |e|, "
+        "within ~2 deg of 180 deg, or `direction` within band_deg of 180 deg), kept so older logs replay exactly",
+    )
 
 
 class ClassicLawsConfig(_Model):
     """Parameters of the Table 10 laws (spjctl.laws_classic) that the gain does not cover."""
 
-    #: XY/Z-partitioned IBVS: wz = k_wz lambda wrap(theta_z - theta_z*), vz = k_vz lambda ln(sigma*/sigma).
-    k_wz: float = Field(1.0, gt=0)
-    k_vz: float = Field(1.0, gt=0)
-    #: Switched IBVS/PBVS: switch when the idle law's V exceeds hybrid_gamma x its value at the last switch.
-    hybrid_gamma: float = Field(2.0, gt=1)
-    hybrid_start: Literal["pbvs", "ibvs"] = "pbvs"
+    k_wz: float = Field(
+        1.0, gt=0, le=100,
+        description="XY/Z-partitioned IBVS: wz = k_wz lambda wrap(theta_z - theta_z*) (dimensionless factor, <= 100)",
+    )
+    k_vz: float = Field(
+        1.0, gt=0, le=100,
+        description="XY/Z-partitioned IBVS: vz = k_vz lambda ln(sigma*/sigma) (dimensionless factor, <= 100)",
+    )
+    hybrid_gamma: float = Field(
+        2.0, gt=1, le=1e6,
+        description="switched IBVS/PBVS: switch when the idle law's V exceeds hybrid_gamma x its value at the "
+        "last switch (> 1)",
+    )
+    hybrid_start: Literal["pbvs", "ibvs"] = Field("pbvs", description="switched IBVS/PBVS: the law it starts with")
 
 
 class ControllerConfig(_Model):
+    """The control law (paper section III and Table 10's classic laws)."""
+
     law: Literal[
         "spjasm", "spjesm", "esm", "mjp", "mesm", "jpc_current", "jpc_desired",
         "pbvs", "ibvs_2half", "ibvs_partitioned", "ibvs_cylindrical", "hybrid_switched",
-    ] = "spjasm"
-    gain: GainConfig = GainConfig()
-    #: None: alpha = 1 on the driver's roll joint (joint 6 of the Viper850, 7 of the Jaco-2).
-    part_jacobian: list[PartJacobianEntry] | None = Field(None, min_length=1, max_length=64)
-    alpha: float = Field(1.0, gt=0, description="roll sensitivity when part_jacobian is None")
-    epsilon_deg: float = Field(45.0, ge=0, le=180)
-    switching: Literal["latched", "hysteresis"] = "latched"
-    hysteresis_deg: float = Field(5.0, ge=0)
-    tie_break: TieBreakConfig = TieBreakConfig()
-    classic: ClassicLawsConfig = ClassicLawsConfig()
-    #: Run the step through spjctl.fastpath (same results within 1e-12); false = the
-    #: plain spjctl.laws composition (the reference).
-    fast_path: bool = True
+    ] = Field(
+        "spjasm",
+        description="spjasm (26): roll-first J_sp (21) then J_sm (18), adaptive gain (24); spjesm: the same, constant "
+        "gain; esm (15)/(17); mjp (5); mesm (16); jpc_current/jpc_desired (12); the Table 10 classic laws",
+    )
+    gain: GainConfig = Field(GainConfig(), description="the gain lambda: constant or adaptive (24)")
+    part_jacobian: list[PartJacobianEntry] | None = Field(
+        None, min_length=1, max_length=64,
+        description="entries of the part Jacobian J_p^e (20); unset = alpha on the model's roll joint about wz (19) "
+        "(joint 6 of the Viper850 and Gen3 6-DoF, 7 of the Jaco-2 and Gen3)",
+    )
+    alpha: float = Field(
+        1.0, ge=SENSITIVITY_MIN, le=SENSITIVITY_MAX,
+        description="roll sensitivity alpha of (19) when part_jacobian is unset; the roll speed scales as 1/alpha "
+        "(Table 2: 0.75..1.5); 1e-3 <= alpha <= 1e3",
+    )
+    epsilon_deg: float = Field(
+        45.0, ge=0, le=180,
+        description="roll threshold epsilon of (26) (deg): roll-first mode (sigma = 2) while |delta| > epsilon",
+    )
+    switching: Literal["latched", "hysteresis"] = Field(
+        "latched",
+        description="latched: once |delta| <= epsilon, J_sm for the rest of the run; hysteresis: back to roll-first "
+        "when |delta| > epsilon + hysteresis_deg",
+    )
+    hysteresis_deg: float = Field(
+        5.0, ge=0, le=180,
+        description="with switching hysteresis: the margin above epsilon to re-enter roll-first mode (deg)",
+    )
+    tie_break: TieBreakConfig = Field(
+        TieBreakConfig(), description="exit from the 180 deg ties of roll-first mode (spjctl.tiebreak)"
+    )
+    classic: ClassicLawsConfig = Field(
+        ClassicLawsConfig(), description="parameters of the Table 10 classic laws"
+    )
+    fast_path: bool = Field(
+        True,
+        description="run the step through spjctl.fastpath (same results within 1e-12); false = the plain "
+        "spjctl.laws composition (the reference)",
+    )
 
     @model_validator(mode="after")
     def _law_gain(self) -> ControllerConfig:
@@ -225,6 +312,10 @@ class ControllerConfig(_Model):
         return self
 
 
+#: A coordinate of the start translation (m): the target within 100 m, as target.desired_depth.
+_Coordinate = Annotated[float, Field(ge=-100, le=100)]
+
+
 class ScenarioConfig(_Model):
     """Start pose: cMo0 = Rz(roll) . T(translation) . cdMo . Ry(tilt) (SPEC section 3).
 
@@ -232,17 +323,29 @@ class ScenarioConfig(_Model):
     the target about its own y axis.
     """
 
-    roll_deg: float = 180.0
-    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    tilt_deg: float = 0.0
+    roll_deg: float = Field(
+        180.0, ge=-360, le=360,
+        description="start rotation about the optical axis from the desired pose (deg; the paper's 'rotation error', "
+        "Table 1: 90..180)",
+    )
+    translation: tuple[_Coordinate, _Coordinate, _Coordinate] = Field(
+        (0.0, 0.0, 0.0), description="start translation of the target in the camera frame (m), each within +-100"
+    )
+    tilt_deg: float = Field(
+        0.0, ge=-180, le=180, description="start turn of the target about its own y axis (deg)"
+    )
 
 
 class TargetConfig(_Model):
     """Planar square target of 4 points (paper Table 4: +-0.045 m) at the desired depth."""
 
     # Physical ranges (m): beyond them the interaction matrix under- or overflows.
-    half_size: float = Field(0.045, ge=1e-4, le=10)
-    desired_depth: float = Field(1.0, ge=1e-3, le=100)
+    half_size: float = Field(
+        0.045, ge=1e-4, le=10, description="half the side of the square of 4 points (m; Table 4: 0.045)"
+    )
+    desired_depth: float = Field(
+        1.0, ge=1e-3, le=100, description="depth Z* of the target at the desired pose (m), along the optical axis"
+    )
 
 
 class KortexFakeConfig(_Model):
@@ -251,20 +354,27 @@ class KortexFakeConfig(_Model):
     Times are seconds on the fake's clock (simulated unless ``loop.realtime``).
     """
 
-    #: The fake answers on this address only; any other robot.ip is unreachable.
-    ip: Address = "192.168.1.10"
-    #: Actuators the fake reports; None = the kinematic model's joint count.
-    actuators: int | None = Field(None, gt=0, le=64)
-    fault_at_s: float | None = Field(None, ge=0)
-    estop_at_s: float | None = Field(None, ge=0)
-    drop_at_s: float | None = Field(None, ge=0)
-    #: From silence_at_s on, nothing answers: calls time out, the session callback fires.
-    silence_at_s: float | None = Field(None, ge=0)
-    #: From delay_at_s on, one call takes delay_s longer (a stall on the robot side).
-    delay_at_s: float | None = Field(None, ge=0)
-    delay_s: float = Field(0.0, ge=0, le=3600)
-    #: JSON-lines journal of every call the fake received (its own record).
-    journal: str | None = None
+    ip: Address = Field("192.168.1.10", description="the fake answers on this address only; any other robot.ip is "
+                        "unreachable")
+    actuators: int | None = Field(
+        None, gt=0, le=64, description="actuators the fake reports; unset = the kinematic model's joint count"
+    )
+    fault_at_s: float | None = Field(None, ge=0, description="the arm reports a fault at this time (s); unset = never")
+    estop_at_s: float | None = Field(
+        None, ge=0, description="the arm's emergency stop is pressed at this time (s); unset = never"
+    )
+    drop_at_s: float | None = Field(None, ge=0, description="the connection drops at this time (s); unset = never")
+    silence_at_s: float | None = Field(
+        None, ge=0,
+        description="from this time on (s) nothing answers: calls time out, the session callback fires; unset = never",
+    )
+    delay_at_s: float | None = Field(
+        None, ge=0, description="from this time on (s) one call takes delay_s longer (a robot-side stall)"
+    )
+    delay_s: float = Field(0.0, ge=0, le=3600, description="the stall added by delay_at_s (s), <= 3600")
+    journal: str | None = Field(
+        None, description="JSON-lines journal of every call the fake received (its own record; never overwritten)"
+    )
 
 
 #: Kinematic models (``drivers.models``; the core names them, it does not import them).
@@ -274,27 +384,47 @@ ROBOT_MODELS = ("viper850", "jaco2", "gen3", "gen3-6dof")
 class RobotConfig(_Model):
     """Robot options; each driver uses what applies to it."""
 
-    #: Kinematic model, independent of the transport: None = the driver's own
-    #: (viper850-sim: viper850, jaco2-sim: jaco2, gen3-sim: gen3, gen3-6dof-sim: gen3-6dof,
-    #: sim: viper850). ``drivers.models.get_model(name)`` gives its joints, limits, speeds, eMc.
-    model: Literal["viper850", "jaco2", "gen3", "gen3-6dof"] | None = None
-    joint_limits: Literal["hardware", "simulator"] = "hardware"
-    #: Start pose (rad), one value per joint, inside the joint limits (checked at load).
-    q0: list[float] | None = Field(None, min_length=1, max_length=64)
-    #: Per-joint speed limit (rad/s) for saturation; None = driver default (0.7 for the Viper850).
-    speed_limit: PerJointLimit = None
-    saturate: bool = True
-    # Kortex connection (drivers "kortex", "kortex-fake").
-    ip: Address = "192.168.1.10"
-    port: int = Field(10000, ge=1, le=65535)
-    username: str = Field("admin", min_length=1, max_length=256)
-    #: Never written to a log or printed (shown as SECRET_MASK); unset = $SPJCTL_ROBOT_PASSWORD,
-    #: else Kinova's factory default "admin".
-    password: SecretStr = Field(default_factory=lambda: SecretStr(os.environ.get(PASSWORD_ENV, "admin")))
+    model: Literal["viper850", "jaco2", "gen3", "gen3-6dof"] | None = Field(
+        None,
+        description="kinematic model, independent of the transport; unset = the driver's own (viper850-sim: "
+        "viper850, jaco2-sim: jaco2, gen3-sim: gen3, gen3-6dof-sim: gen3-6dof, sim: viper850)",
+    )
+    joint_limits: Literal["hardware", "simulator"] = Field(
+        "hardware",
+        description="which joint-limit table of the model: the arm's hardware limits, or ViSP's simulator limits",
+    )
+    q0: list[float] | None = Field(
+        None, min_length=1, max_length=64,
+        description="start joint angles (rad), one per joint, inside the joint limits; unset = the model's start pose",
+    )
+    speed_limit: PerJointLimit = Field(
+        None,
+        description="joint speed limit for saturation (rad/s), one for all joints or one per joint, each > 0; "
+        "unset = the model's (0.7 rad/s for the Viper850)",
+    )
+    saturate: bool = Field(
+        True, description="scale the whole command so every |q_dot_i| <= speed_limit_i (direction kept), as ViSP does"
+    )
+    ip: Address = Field("192.168.1.10", description="Kortex arm: IP address or host name (drivers kortex, kortex-fake)")
+    port: int = Field(10000, ge=1, le=65535, description="Kortex arm: TCP port of the API (10000)")
+    username: str = Field("admin", min_length=1, max_length=256, description="Kortex arm: session user name")
+    password: SecretStr = Field(
+        default_factory=lambda: SecretStr(os.environ.get(PASSWORD_ENV, "admin")),
+        description="Kortex arm: session password; never written to a log or printed (shown as **********); "
+        "unset = $SPJCTL_ROBOT_PASSWORD, else Kinova's factory default",
+    )
     # Kortex sends these as uint32 milliseconds; an hour is far beyond any sensible session.
-    session_timeout_ms: int = Field(1000, gt=0, le=3_600_000)
-    connection_timeout_ms: int = Field(2000, gt=0, le=3_600_000)
-    fake: KortexFakeConfig = KortexFakeConfig()
+    session_timeout_ms: int = Field(
+        1000, gt=0, le=3_600_000,
+        description="Kortex session inactivity timeout (ms, CreateSessionInfo); the session callback reports a "
+        "dropped link after this long without an answer",
+    )
+    connection_timeout_ms: int = Field(
+        2000, gt=0, le=3_600_000, description="Kortex connection / call timeout (ms)"
+    )
+    fake: KortexFakeConfig = Field(
+        KortexFakeConfig(), description="driver kortex-fake: its address and the faults to inject"
+    )
 
     @field_validator("password", mode="before")
     @classmethod
@@ -310,42 +440,78 @@ class RobotConfig(_Model):
 
 
 class CameraConfig(_Model):
-    kind: Literal["analytic", "rendered", "opencv"] = "analytic"
+    """The camera on the end effector: what it sees, its intrinsics and how features are measured."""
+
+    kind: Literal["analytic", "rendered", "opencv"] = Field(
+        "analytic",
+        description="analytic: the 4 points projected exactly (ViSP's simulated features); rendered: a PyBullet "
+        "image of an AprilTag, detected; opencv: a real camera (camera.device), tag detected",
+    )
     # An image is width x height bytes at least: bounded so a typo cannot ask for gigabytes.
-    width: int = Field(640, gt=0, le=16384)
-    height: int = Field(480, gt=0, le=16384)
-    #: Intrinsics in pixels; None = driver default (ViSP's 868, 869, 320, 240 at 640x480).
-    px: float | None = Field(None, gt=0, le=1e6)
-    py: float | None = Field(None, gt=0, le=1e6)
-    u0: float | None = Field(None, ge=0, le=16384)
-    v0: float | None = Field(None, ge=0, le=16384)
-    noise_px: float = Field(0.0, ge=0, le=1000)
-    #: Analytic camera: "enforce" loses the target when a point leaves the image
-    #: ([0, width) x [0, height) in pixels), as a rendered or real camera does; "ignore"
-    #: projects onto an unbounded image plane (ViSP's simulated features).
-    fov: Literal["ignore", "enforce"] = "ignore"
-    #: Pose for switching and MESM: cv2.solvePnP on the image points, or the simulator's truth.
-    pose_source: Literal["pnp", "truth"] = "pnp"
-    #: Depths Z of the interaction matrix L_s (3): "true" (the simulator's, as ViSP's
-    #: simulation), "estimated" (z of each model point under the pose estimate, what a real
-    #: camera gives), "desired" (the constant Z* of the desired pose, the classic IBVS
-    #: approximation). Unset: "true" for the analytic camera, "estimated" for cameras that
-    #: detect a tag in an image (resolved in the recorded config).
-    depth: Literal["true", "estimated", "desired"] | None = None
+    width: int = Field(640, gt=0, le=16384, description="image width (px), <= 16384")
+    height: int = Field(480, gt=0, le=16384, description="image height (px), <= 16384")
+    px: float | None = Field(
+        None, gt=0, le=1e6, description="focal length / pixel width (px); unset = the driver's (ViSP's 868 at 640x480)"
+    )
+    py: float | None = Field(
+        None, gt=0, le=1e6, description="focal length / pixel height (px); unset = the driver's (ViSP's 869)"
+    )
+    u0: float | None = Field(
+        None, ge=0, le=16384, description="principal point, column (px); unset = the driver's (320 at 640x480)"
+    )
+    v0: float | None = Field(
+        None, ge=0, le=16384, description="principal point, row (px); unset = the driver's (240 at 640x480)"
+    )
+    noise_px: float = Field(
+        0.0, ge=0, le=1000,
+        description="analytic camera: standard deviation of the Gaussian noise added to each image coordinate "
+        "(px, seeded)",
+    )
+    fov: Literal["ignore", "enforce"] = Field(
+        "ignore",
+        description="analytic camera: enforce loses the target when a point leaves the image ([0, width) x "
+        "[0, height) px), as a rendered or real camera does; ignore projects onto an unbounded image plane (ViSP)",
+    )
+    pose_source: Literal["pnp", "truth"] = Field(
+        "pnp",
+        description="camera pose for the switching angle delta and MESM: cv2.solvePnP on the image points, or the "
+        "simulator's truth",
+    )
+    depth: Literal["true", "estimated", "desired"] | None = Field(
+        None,
+        description="depths Z of the interaction matrix L_s (3): true (the simulator's, as ViSP), estimated (z of "
+        "each model point under the pose estimate, what a real camera gives), desired (the constant Z*, the classic "
+        "approximation); unset = true for the analytic camera, estimated otherwise (resolved in the recorded config)",
+    )
 
     @field_validator("depth", mode="before")
     @classmethod
     def _depth_true(cls, v: Any) -> Any:
         return "true" if v is True else v  # YAML reads a bare `true` as a boolean
+
     # Rendered / OpenCV camera options.
-    #: Edge of the tag's black square (m); unset = 2 x target.half_size (the target's model
-    #: points are the tag corners), set = must agree with it for a camera that sees a tag.
-    tag_size: float = Field(0.096, gt=0)
-    min_decision_margin: float = Field(30.0, ge=0)
-    hold_frames: int = Field(5, ge=0, le=1_000_000)
-    #: OpenCV camera: a device index (0, "0"), a video file or a stream URL.
-    device: Annotated[int, Field(ge=0, le=1024)] | Annotated[str, Field(min_length=1, max_length=4096)] = "0"
-    calibration: str | None = Field(None, min_length=1, max_length=4096)
+    tag_size: float = Field(
+        0.096, gt=0, le=20,
+        description="edge of the AprilTag's black square (m); unset = 2 x target.half_size (the target's model "
+        "points are the tag corners); set = must agree with it for a camera that sees a tag",
+    )
+    min_decision_margin: float = Field(
+        30.0, ge=0,
+        description="rendered/opencv camera: an AprilTag detection with a lower decision margin is rejected "
+        "(tag_low_margin)",
+    )
+    hold_frames: int = Field(
+        5, ge=0, le=1_000_000,
+        description="frames with invalid features the loop holds still through before it stops (lost_target)",
+    )
+    device: Annotated[int, Field(ge=0, le=1024)] | Annotated[str, Field(min_length=1, max_length=4096)] = Field(
+        "0", description="OpenCV camera: a device index (0, \"0\"), a video file or a stream URL"
+    )
+    calibration: str | None = Field(
+        None, min_length=1, max_length=4096,
+        description="OpenCV camera: calibration file (ROS camera_info, OpenCV FileStorage, Kalibr camchain); "
+        "unset = the pinhole of px, py, u0, v0",
+    )
 
 
 #: Default convergence threshold for image-based cameras (see LoopConfig.threshold).
@@ -367,95 +533,157 @@ class InjectConfig(_Model):
     is ``camera.noise_px``.
     """
 
-    #: The depths given to the law are depth_scale x the camera.depth source.
-    depth_scale: float = Field(1.0, gt=0)
-    #: Relative error of the focal lengths the controller believes: px' = px (1 + fx).
-    fx: float = Field(0.0, gt=-1)
-    fy: float = Field(0.0, gt=-1)
-    #: Error of the believed principal point, pixels: u0' = u0 + cx, v0' = v0 + cy.
-    cx: float = 0.0
-    cy: float = 0.0
-    #: Hand-eye error: the believed eMc is the true one times a rotation of this angle
-    #: about a random axis and a translation of this length in a random direction (seeded).
-    eMc_rot_deg: float = Field(0.0, ge=0)
-    eMc_trans_mm: float = Field(0.0, ge=0)
-    #: The camera reading the loop gets is this many periods old (the joint state is not).
-    latency_frames: int = Field(0, ge=0)
-    #: Probability that a frame is lost (reading invalid, reason "frame_dropped"; seeded).
-    drop_rate: float = Field(0.0, ge=0, lt=1)
+    depth_scale: float = Field(
+        1.0, ge=0.01, le=100,
+        description="the depths given to the law are depth_scale x the camera.depth source (0.01..100)",
+    )
+    fx: float = Field(
+        0.0, gt=-1, le=10,
+        description="relative error of the focal length px the controller believes: px' = px (1 + fx); -1 < fx <= 10",
+    )
+    fy: float = Field(
+        0.0, gt=-1, le=10,
+        description="relative error of the focal length py the controller believes: py' = py (1 + fy); -1 < fy <= 10",
+    )
+    cx: float = Field(
+        0.0, ge=-16384, le=16384, description="error of the believed principal point column (px): u0' = u0 + cx"
+    )
+    cy: float = Field(
+        0.0, ge=-16384, le=16384, description="error of the believed principal point row (px): v0' = v0 + cy"
+    )
+    eMc_rot_deg: float = Field(
+        0.0, ge=0, le=180,
+        description="hand-eye error: the believed eMc is the true one turned by this angle about a random axis "
+        "(deg, seeded)",
+    )
+    eMc_trans_mm: float = Field(
+        0.0, ge=0, le=1000,
+        description="hand-eye error: and shifted by this length in a random direction (mm, seeded), <= 1000",
+    )
+    latency_frames: int = Field(
+        0, ge=0, le=100_000,
+        description="the camera reading the loop gets is this many periods old (the joint state is not)",
+    )
+    drop_rate: float = Field(
+        0.0, ge=0, lt=1,
+        description="probability that a frame is lost (reading invalid, reason frame_dropped; seeded), 0 <= p < 1",
+    )
 
     def active(self) -> bool:
         return self != InjectConfig()
 
 
 class LoopConfig(_Model):
-    dt: float = Field(0.04, ge=1e-4, le=60)
-    max_iterations: int = Field(3000, gt=0, le=100_000_000)
-    #: Converged when |e|_2 < threshold (SPEC section 4). The count to the
-    #: ViSP-tutorial threshold (|e|_2 < 1e-2) is reported as well. Unless given, it
-    #: follows the camera: 1e-5 for the analytic camera, 1e-3 for cameras that detect
-    #: a tag in an image, whose corner error leaves |e|_2 at 2e-4..2e-3 that no
-    #: camera motion can remove (measured at 640x480 and 320x240).
-    threshold: float = Field(1e-5, gt=0)
-    coarse_threshold: float = Field(1e-2, gt=0)
-    #: Diverged when |e|_2 exceeds this multiple of its initial value.
-    divergence_factor: float = Field(10.0, gt=1)
-    #: Settled (a success reported apart from converged) when a camera with a noise model
-    #: (the analytic camera's noise_px) keeps |e|_2 < settle_factor x its noise floor for
-    #: settle_iterations consecutive iterations. The floor is the RMS |e|_2 of pure pixel
-    #: noise, sigma sqrt(sum over points of 1/px^2 + 1/py^2) (1.63e-3 at 0.5 px, 868 px).
-    settle_factor: float = Field(2.0, gt=0)
-    settle_iterations: int = Field(25, gt=0)
-    realtime: bool = False
-    deadline_factor: float = Field(2.0, gt=1, le=1000)
+    """The servo loop: period, budget and the conditions that end a run."""
+
+    dt: float = Field(0.04, ge=1e-4, le=60, description="control period (s); also the simulators' time step")
+    max_iterations: int = Field(
+        3000, gt=0, le=100_000_000, description="iteration budget: the run ends with reason budget after this many"
+    )
+    threshold: float = Field(
+        1e-5, gt=0,
+        description="converged when |e|_2 < threshold (normalized image coordinates, SPEC section 4); unset = 1e-5 "
+        "for the analytic camera, 1e-3 for cameras that detect a tag (their corner error leaves |e|_2 at 2e-4..2e-3)",
+    )
+    coarse_threshold: float = Field(
+        1e-2, gt=0,
+        description="the iteration count to |e|_2 < coarse_threshold is reported too (ViSP's tutorial threshold)",
+    )
+    divergence_factor: float = Field(
+        10.0, gt=1, description="diverged when |e|_2 exceeds this multiple of its initial value (> 1)"
+    )
+    settle_factor: float = Field(
+        2.0, gt=0,
+        description="settled (a success apart from converged) when a camera with a noise model keeps |e|_2 < "
+        "settle_factor x its noise floor, sigma sqrt(sum over points of 1/px^2 + 1/py^2), for settle_iterations",
+    )
+    settle_iterations: int = Field(
+        25, gt=0, description="consecutive iterations under the settle bound that count as settled"
+    )
+    realtime: bool = Field(
+        False,
+        description="pace the loop to the wall clock (a simulator then runs in real time; the watchdog runs); "
+        "false = simulated time, as fast as it computes",
+    )
+    deadline_factor: float = Field(
+        2.0, gt=1, le=1000,
+        description="the safety stop fires when a moving arm's command is older than deadline_factor x dt",
+    )
 
 
 class RecordConfig(_Model):
-    enabled: bool = True
-    dir: str = "logs/runs"
-    path: str | None = None
-    flush_period_s: float = Field(1.0, gt=0)
-    image_every: int = Field(5, ge=0, le=1_000_000)
-    #: "process": JSON encoding, compression and file writing in a forked writer process
-    #: (falls back to "inline" where no child can be made, e.g. daemonic workers).
-    writer: Literal["process", "inline"] = "process"
+    """The MCAP log of a run."""
+
+    enabled: bool = Field(True, description="write an MCAP log of the run")
+    dir: str = Field("logs/runs", description="folder of the logs (named <time>_<driver>_<law>_<roll>deg.mcap)")
+    path: str | None = Field(None, description="the log's path; unset = a new file in dir")
+    flush_period_s: float = Field(
+        1.0, gt=0, description="the log is flushed to disk at least this often (s, wall and run time)"
+    )
+    image_every: int = Field(
+        5, ge=0, le=1_000_000, description="log every n-th camera frame as JPEG (image-based cameras); 0 = none"
+    )
+    writer: Literal["process", "inline"] = Field(
+        "process",
+        description="process: encoding, compression and writing in a forked writer process (inline where no child "
+        "can be made, e.g. daemonic workers); inline: in the loop's process",
+    )
 
 
 class SafetyConfig(_Model):
     """Safety supervisor (spjctl.safety); the deadline is loop.deadline_factor x loop.dt."""
 
-    #: Per-joint acceleration limit (rad/s^2): the change of the command per period is
-    #: scaled as a whole to fit. None = no limit.
-    accel_limit: PerJointLimit = None
-    #: Stop before a joint enters this margin of its position limit; None = 0 for a
-    #: simulator, 5 deg for a real arm.
-    position_margin_deg: float | None = Field(None, ge=0, le=90)
-    #: Real time: a thread stops a moving arm when the loop stalls past the deadline.
-    watchdog: bool = True
-    #: Feedback plausibility: a joint reading that implies a speed above this multiple of the
-    #: arm's limit (or of the command in effect, when larger) stops the run (feedback_jump).
-    feedback_speed_factor: float = Field(3.0, gt=1, le=1000)
-    #: Slack on that check (deg): encoder and float32 rounding, unwrapping at 0/360 deg.
-    feedback_tolerance_deg: float = Field(0.5, ge=0, le=90)
-    #: A Stop that fails is sent again, up to this many attempts in all.
-    stop_attempts: int = Field(3, ge=1, le=20)
+    accel_limit: PerJointLimit = Field(
+        None,
+        description="joint acceleration limit (rad/s^2), one for all or one per joint: the change of the command per "
+        "period is scaled as a whole to fit; unset = no limit",
+    )
+    position_margin_deg: float | None = Field(
+        None, ge=0, le=90,
+        description="stop before a joint enters this margin of its position limit (deg); unset = 0 for a simulator, "
+        "5 for a real arm",
+    )
+    watchdog: bool = Field(
+        True, description="real time: a thread stops a moving arm when the loop stalls past the deadline"
+    )
+    feedback_speed_factor: float = Field(
+        3.0, gt=1, le=1000,
+        description="a joint reading implying a speed above this multiple of the arm's limit (or of the command in "
+        "effect, when larger) stops the run (feedback_jump)",
+    )
+    feedback_tolerance_deg: float = Field(
+        0.5, ge=0, le=90,
+        description="slack on that check (deg): encoder and float32 rounding, unwrapping at 0/360 deg",
+    )
+    stop_attempts: int = Field(3, ge=1, le=20, description="a Stop that fails is sent again, up to this many attempts")
 
 
 class RunConfig(_Model):
-    driver: str = Field("viper850-sim", min_length=1, max_length=128)
+    """One run: the driver, the scenario, the law and everything around it (``spjctl config show``)."""
+
+    driver: str = Field(
+        "viper850-sim", min_length=1, max_length=128,
+        description="driver name (spjctl drivers): viper850-sim, jaco2-sim, gen3-sim, gen3-6dof-sim, sim, kortex, "
+        "kortex-fake",
+    )
     # numpy's SeedSequence takes any int >= 0; logs store it as JSON (int64 keeps every reader happy).
-    seed: int = Field(0, ge=0, le=2**63 - 1)
-    scenario: ScenarioConfig = ScenarioConfig()
-    target: TargetConfig = TargetConfig()
-    controller: ControllerConfig = ControllerConfig()
+    seed: int = Field(
+        0, ge=0, le=2**63 - 1,
+        description="seed of every random draw (pixel noise, injected errors, dropped frames), 0..2^63-1",
+    )
+    scenario: ScenarioConfig = Field(ScenarioConfig(), description="the start pose relative to the desired one")
+    target: TargetConfig = Field(TargetConfig(), description="the planar 4-point target")
+    controller: ControllerConfig = Field(ControllerConfig(), description="the control law and its parameters")
     # A factory, not one shared instance: robot.password's default reads the environment at load.
-    robot: RobotConfig = Field(default_factory=RobotConfig)
-    camera: CameraConfig = CameraConfig()
-    loop: LoopConfig = LoopConfig()
-    record: RecordConfig = RecordConfig()
-    safety: SafetyConfig = SafetyConfig()
-    inject: InjectConfig = InjectConfig()
-    dry_run: bool = False
+    robot: RobotConfig = Field(
+        default_factory=RobotConfig, description="the arm: model, start pose, speed limits, Kortex connection"
+    )
+    camera: CameraConfig = Field(CameraConfig(), description="the camera and how image features are measured")
+    loop: LoopConfig = Field(LoopConfig(), description="period, budget and the end conditions of the loop")
+    record: RecordConfig = Field(RecordConfig(), description="the MCAP log")
+    safety: SafetyConfig = Field(SafetyConfig(), description="the safety supervisor's limits and stop")
+    inject: InjectConfig = Field(InjectConfig(), description="errors injected into a simulation study")
+    dry_run: bool = Field(False, description="compute, limit and log every command, never send one to the arm")
 
     @model_validator(mode="after")
     def _tag_size(self) -> RunConfig:

@@ -230,3 +230,67 @@ def test_a_terminal_keeps_its_width(tmp_path: Path) -> None:
     width = [sum(not unicodedata.combining(c) for c in ln) for ln in lines]  # q̇ is q + a combining dot
     assert lines and max(width) <= 60, text
     assert f"log: {log}" not in lines and str(log)[-40:] in text.replace("\n", "")
+
+
+# -- config schema: a description for every field; law parameters bounded at load --------------
+def _properties(schema: dict) -> list[tuple[str, dict]]:
+    """Every property of every object in the schema, named model.field (nested $defs too)."""
+    out = [(f"RunConfig.{k}", v) for k, v in schema["properties"].items()]
+    for name, d in schema.get("$defs", {}).items():
+        out += [(f"{name}.{k}", v) for k, v in d.get("properties", {}).items()]
+    return out
+
+
+def test_every_config_field_has_a_description() -> None:
+    r = runner.invoke(app, ["config", "schema"])
+    assert r.exit_code == 0
+    props = _properties(json.loads(r.stdout))
+    assert len(props) >= 113  # every field of every section (issue 11.6 counted 113)
+    missing = [name for name, p in props if not (isinstance(p.get("description"), str) and len(p["description"]) > 10)]
+    assert missing == []
+    # the law parameters cite the paper's equation; units where a field has one
+    desc = {name: p["description"] for name, p in props}
+    assert "(19)" in desc["ControllerConfig.alpha"] and "(26)" in desc["ControllerConfig.epsilon_deg"]
+    assert all("(24)" in desc[f"GainConfig.{f}"] for f in ("lam0", "lam_inf", "slope0"))
+    assert "(rad)" in desc["RobotConfig.q0"] and "rad/s" in desc["RobotConfig.speed_limit"]
+    assert "(px)" in desc["CameraConfig.width"] and "(s)" in desc["LoopConfig.dt"]
+    assert "(m;" in desc["TargetConfig.half_size"] and "(deg)" in desc["ControllerConfig.epsilon_deg"]
+
+
+def test_huge_but_finite_law_parameters_are_refused_at_load(tmp_path: Path) -> None:
+    """controller.alpha=1e308 ended in exit 1 (LinAlgError in the SVD of J_sp): now one line, exit 2, naming
+    the field."""
+    cases = {
+        "controller.alpha=1e308": "controller.alpha",
+        "controller.alpha=1e-308": "controller.alpha",
+        "controller.part_jacobian=[{joint: 6, value: 1.0e+308}]": "controller.part_jacobian.0.value",
+        "controller.part_jacobian=[{joint: 6, value: -1.0e-300}]": "controller.part_jacobian.0.value",
+        "controller.gain.lam0=1e308": "controller.gain.lam0",
+        "controller.gain.slope0=1e308": "controller.gain.slope0",
+        "controller.gain.lam0=0.1": "controller.gain: lam0 0.1 < lam_inf 0.3",  # (24) would turn negative
+        "controller.tie_break.kappa=1e308": "controller.tie_break.kappa",
+        "controller.tie_break.tol=1": "controller.tie_break.tol",
+        "controller.hysteresis_deg=1e308": "controller.hysteresis_deg",
+        "controller.classic.k_wz=1e308": "controller.classic.k_wz",
+        "inject.depth_scale=1e-308": "inject.depth_scale",
+        "inject.eMc_trans_mm=1e308": "inject.eMc_trans_mm",
+        "inject.eMc_rot_deg=720": "inject.eMc_rot_deg",
+        "inject.latency_frames=1000000000000": "inject.latency_frames",
+        "scenario.translation=[1.0e+308, 0, 0]": "scenario.translation.0",
+        "scenario.roll_deg=1e308": "scenario.roll_deg",
+        "controller.alpha=.nan": "controller.alpha",
+        "controller.alpha=fast": "controller.alpha",
+    }
+    for sets, names in cases.items():
+        r = runner.invoke(app, ["run", "--no-record", "--set", sets])
+        assert r.exit_code == 2, (sets, r.output)
+        line = one_line(r.stderr)
+        assert line.startswith("error: <defaults> (with --set): ") and names in line, (sets, line)
+    # the bounds themselves are accepted (and a file gives the same line, naming the file)
+    for ok in ("controller.alpha=0.001", "controller.alpha=1000", "controller.gain.lam0=0.3",
+               "controller.tie_break.kappa=1", "inject.depth_scale=100", "scenario.roll_deg=-360"):
+        assert validate(load_config(None, [ok]).model_dump(mode="json"), "x").controller.alpha > 0, ok
+    f = tmp_path / "c.yaml"
+    f.write_text("controller:\n  alpha: 1.0e+308\n")
+    r = runner.invoke(app, ["config", "show", str(f)])
+    assert r.exit_code == 2 and one_line(r.stderr).startswith(f"error: {f}: controller.alpha: "), r.stderr
