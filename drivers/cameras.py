@@ -59,8 +59,26 @@ class Intrinsics:
         return np.column_stack(((uv[:, 0] - self.u0) / self.px, (uv[:, 1] - self.v0) / self.py))
 
 
-#: solvePnP flags by name; the other one is the fallback.
-PNP_METHODS = {"ippe": cv2.SOLVEPNP_IPPE, "sqpnp": cv2.SOLVEPNP_SQPNP}
+#: solvePnP flags by name.
+PNP_METHODS = {"ippe": cv2.SOLVEPNP_IPPE, "sqpnp": cv2.SOLVEPNP_SQPNP, "ippe_square": cv2.SOLVEPNP_IPPE_SQUARE}
+#: The solvers solve_pnp tries, in order, by method: the first, then the fallback.
+PNP_ORDER = {
+    "ippe": (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP),
+    "sqpnp": (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_IPPE),
+    "ippe_square": (cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_SQPNP),
+}
+#: IPPE_SQUARE takes the square's corners as (-h, h), (h, h), (h, -h), (-h, -h): the target's
+#: order (spjctl.target.square_points: (-h, -h), (h, -h), (h, h), (-h, h)) reversed.
+SQUARE_ORDER = [3, 2, 1, 0]
+
+
+def is_square_target(points_o: Array) -> bool:
+    """The 4 points are spjctl.target.square_points(h) exactly (what IPPE_SQUARE solves for)."""
+    P = np.asarray(points_o, dtype=np.float64)
+    if P.shape != (4, 3):
+        return False
+    h = float(P[1, 0])
+    return h > 0.0 and bool(np.array_equal(P, [[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]]))
 
 
 #: A pose whose reprojection misses a point by more than this (px) is wrong, not noisy (default).
@@ -97,8 +115,6 @@ def _reprojection_px(
     return math.sqrt(worst)
 
 
-#: Solvers in the order solve_pnp tries them, by the first one's flag (the other is the fallback).
-_PNP_ORDER = {f: (f, *(g for g in PNP_METHODS.values() if g != f)) for f in PNP_METHODS.values()}
 _LAST_ROW = [0.0, 0.0, 0.0, 1.0]
 
 
@@ -107,14 +123,20 @@ def solve_pnp(
     uv: Array,
     K: Array,
     dist: Array | None = None,
-    method: Literal["ippe", "sqpnp"] = "ippe",
+    method: Literal["ippe", "sqpnp", "ippe_square"] = "ippe",
     max_reproj_px: float = PNP_MAX_REPROJ_PX,
 ) -> Array | None:
     """Pose cMo of a planar target from its image points, None if no solver explains them.
 
-    ``method`` is tried first, the other solver if it fails, and a pose counts
+    ``method`` is tried first, its fallback (:data:`PNP_ORDER`) if it fails, and a pose counts
     only if it reprojects every point within ``max_reproj_px``: a finite but
-    wrong pose is not silently used. Measured at the 180 deg start (exact
+    wrong pose is not silently used. ``ippe_square`` (the target square of
+    :func:`spjctl.target.square_points`, :func:`is_square_target`) is IPPE with
+    the square's own closed-form homography, in half the time (10 vs 19 us,
+    OpenCV 5.1; 7.4 vs 14.9 us, 4.8) and as exact: within 4e-8 of the true pose
+    on every iteration of the 180 deg, tilted 25 deg and 140 deg MESM runs, as
+    IPPE (2.5e-16 vs 2.1e-8 at the 180 deg start). OpenCV 4.8's is wrong at
+    180 deg just as its IPPE is: SQPnP then. Measured at the 180 deg start (exact
     points, 868 px): OpenCV 4.8.0 and 4.14.0's IPPE return roll 122.4 deg
     (reprojection 51 px), at 180 - 1e-7 deg 90.4 deg (78 px), with a 5 deg tilt
     163.4 deg (13 px); SQPnP is right in all three (< 1e-7 px), and OpenCV
@@ -124,21 +146,29 @@ def solve_pnp(
     """
     obj = np.asarray(points_o, dtype=np.float64)
     img = np.asarray(uv, dtype=np.float64)
-    if img.size % 2 or obj.size % 3:
+    if img.size % 2 or obj.size % 3 or img.size // 2 != obj.size // 3:
         return None  # no solver takes these (OpenCV would refuse them)
-    if img.ndim != 2 or obj.ndim != 2:  # (k, 1, 2) and such: the same points as (k, 2)
-        obj, img = obj.reshape(-1, 3), img.reshape(-1, 2)
+    if img.ndim != 2 or img.shape[1] != 2 or obj.ndim != 2 or obj.shape[1] != 3:
+        obj, img = obj.reshape(-1, 3), img.reshape(-1, 2)  # (k, 1, 2) and such: the same points
     uvl = img.tolist()
     # NaN/Inf corners make OpenCV assert, not fail: one scalar test on floats (a sum is finite
     # iff every term is) instead of array reductions (~10 us on the hot path).
     if not math.isfinite(sum(u + v for u, v in uvl)):
         return None
+    order = PNP_ORDER[method]
+    if method == "ippe_square":
+        if not is_square_target(obj):
+            raise ValueError("solve_pnp: ippe_square needs the 4 points of spjctl.target.square_points")
+        obj_sq, img_sq = obj[SQUARE_ORDER], img[SQUARE_ORDER]
     plain = dist is None or not np.any(np.asarray(dist))
     pts = obj.tolist() if plain else None
     Kl = np.asarray(K, dtype=np.float64).tolist() if plain else None
-    for flag in _PNP_ORDER[PNP_METHODS[method]]:
+    for flag in order:
         try:
-            ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flag)
+            if flag == cv2.SOLVEPNP_IPPE_SQUARE:
+                ok, rvec, tvec = cv2.solvePnP(obj_sq, img_sq, K, dist, flags=flag)
+            else:
+                ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flag)
         except cv2.error:  # degenerate points (all equal, collinear): this solver cannot
             continue
         if not ok:
@@ -187,6 +217,8 @@ class AnalyticCamera:
         # mapping u = px x + u0, v = py y + v0 as one broadcast (the same two IEEE
         # operations per coordinate as Intrinsics.to_pixels).
         self.K = intrinsics.K
+        # The target square: IPPE_SQUARE first (as exact, half the time of IPPE; solve_pnp).
+        self.pnp_method: Literal["ippe", "ippe_square"] = "ippe_square" if is_square_target(points_o) else "ippe"
         self._scale = np.array([intrinsics.px, intrinsics.py])
         self._offset = np.array([intrinsics.u0, intrinsics.v0])
 
@@ -214,7 +246,7 @@ class AnalyticCamera:
                 return CameraReading(s, Z, None, False, "out_of_fov")
             cMo = cMo_true
             if self.pose_source != "truth":
-                cMo = solve_pnp(self.points_o, uv, self.believed.K, None, "ippe", self.max_reproj_px)
+                cMo = solve_pnp(self.points_o, uv, self.believed.K, None, self.pnp_method, self.max_reproj_px)
             if cMo is None:
                 return CameraReading(s, Z, None, False, "pose_failed")
             return CameraReading(s, Z, cMo)
@@ -228,7 +260,8 @@ class AnalyticCamera:
         if self.pose_source == "truth":
             cMo = cMo_true.copy()  # the caller keeps cMo_true as the ground truth: not shared
         else:
-            cMo = solve_pnp(self.points_o, s * self._scale + self._offset, self.K, None, "ippe", self.max_reproj_px)
+            uv = s * self._scale + self._offset
+            cMo = solve_pnp(self.points_o, uv, self.K, None, self.pnp_method, self.max_reproj_px)
             if cMo is None:
                 return CameraReading(s, Z, None, False, "pose_failed")
         # Depths are the true ones, as in ViSP's simulated features; the pose

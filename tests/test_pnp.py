@@ -48,11 +48,12 @@ def test_reprojection_error_by_hand() -> None:
     assert reprojection_error(P, pixels(M), K, behind) == math.inf
 
 
+@pytest.mark.parametrize("method", ["ippe", "ippe_square"])
 @pytest.mark.parametrize("roll, tilt", [(180.0, 0.0), (180.0 - 1e-7, 0.0), (180.0, 5.0), (179.9, 0.0),
                                         (-179.9, 0.0), (179.5, 0.0)])
-def test_pose_at_and_near_180_is_right(roll: float, tilt: float) -> None:
+def test_pose_at_and_near_180_is_right(roll: float, tilt: float, method: str) -> None:
     M = pose(roll, tilt)
-    est = solve_pnp(P, pixels(M), K)
+    est = solve_pnp(P, pixels(M), K, method=method)
     assert est is not None
     np.testing.assert_allclose(est, M, atol=1e-6)
 
@@ -98,3 +99,60 @@ def test_analytic_camera_marks_an_unexplained_pose_invalid(monkeypatch: pytest.M
     finally:
         d.close()
     assert not obs.valid and obs.reason == "pose_failed"
+
+
+def test_square_target_detection() -> None:
+    from spjctl.target import square_points
+
+    assert cameras.is_square_target(square_points(0.045)) and cameras.is_square_target(P)
+    assert not cameras.is_square_target(P[[1, 0, 2, 3]])  # another corner order
+    assert not cameras.is_square_target(P + [0.0, 0.0, 0.01])  # not in z = 0
+    assert not cameras.is_square_target(P * [1.0, 2.0, 1.0])  # a rectangle
+    assert not cameras.is_square_target(P[:3])
+    with pytest.raises(ValueError, match="ippe_square"):
+        solve_pnp(P * [1.0, 2.0, 1.0], pixels(pose(30.0)), K, method="ippe_square")
+
+
+def test_a_wrong_ippe_square_pose_falls_back_to_sqpnp(monkeypatch: pytest.MonkeyPatch) -> None:
+    """IPPE_SQUARE gets the corners in its own order ((-h, h), (h, h), (h, -h), (-h, -h)); a wrong
+    answer from it (OpenCV 4.8's at 180 deg, measured) is refused and SQPnP's taken."""
+    real = cv2.solvePnP
+    wrong_rvec = cv2.Rodrigues(rot_z(math.radians(122.3864)))[0]
+    calls: list[int] = []
+
+    def solve(obj, img, K_, dist, flags):
+        calls.append(flags)
+        if flags == cv2.SOLVEPNP_IPPE_SQUARE:
+            h = obj[1, 0]
+            np.testing.assert_array_equal(obj, [[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+            return True, wrong_rvec, np.array([[0.0], [0.0], [1.0]])
+        return real(obj, img, K_, dist, flags=flags)
+
+    monkeypatch.setattr(cameras.cv2, "solvePnP", solve)
+    est = solve_pnp(P, pixels(pose(180.0)), K, method="ippe_square")
+    assert calls == [cv2.SOLVEPNP_IPPE_SQUARE, cv2.SOLVEPNP_SQPNP]
+    assert est is not None and abs(abs(roll_of(est)) - 180.0) < 1e-6
+
+
+def test_analytic_camera_solves_the_square_with_ippe_square() -> None:
+    """The analytic camera's target is the square: IPPE_SQUARE first, the pose at the 180 deg start
+    equal to the simulator's true one (hand: rot_z(pi) at Z* = 1 m about the optical axis)."""
+    from spjctl.config import load_config
+    from spjctl.driver import make_driver
+
+    d = make_driver(load_config(None, []))
+    try:
+        assert d.camera.pnp_method == "ippe_square"
+        obs = d.read()
+    finally:
+        d.close()
+    assert obs.valid
+    np.testing.assert_allclose(obs.cMo, obs.cMo_true, atol=1e-12)
+    np.testing.assert_allclose(obs.cMo_true[:3, :3], rot_z(math.pi), atol=1e-12)
+
+
+def test_odd_inputs_give_no_pose_or_the_same_pose() -> None:
+    uv = pixels(pose(30.0))
+    assert solve_pnp(P, uv[:, :1], K) is None  # 2 points for 4 model points
+    assert solve_pnp(P, np.append(uv.ravel(), 1.0), K) is None  # an odd count
+    np.testing.assert_array_equal(solve_pnp(P[:, None, :], uv[:, None, :], K), solve_pnp(P, uv, K))
