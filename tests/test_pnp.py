@@ -106,11 +106,11 @@ def test_square_target_detection() -> None:
 
     assert cameras.is_square_target(square_points(0.045)) and cameras.is_square_target(P)
     assert not cameras.is_square_target(P[[1, 0, 2, 3]])  # another corner order
-    assert not cameras.is_square_target(P + [0.0, 0.0, 0.01])  # not in z = 0
-    assert not cameras.is_square_target(P * [1.0, 2.0, 1.0])  # a rectangle
+    assert not cameras.is_square_target(P + np.array([0.0, 0.0, 0.01]))  # not in z = 0
+    assert not cameras.is_square_target(P * np.array([1.0, 2.0, 1.0]))  # a rectangle
     assert not cameras.is_square_target(P[:3])
     with pytest.raises(ValueError, match="ippe_square"):
-        solve_pnp(P * [1.0, 2.0, 1.0], pixels(pose(30.0)), K, method="ippe_square")
+        solve_pnp(P * np.array([1.0, 2.0, 1.0]), pixels(pose(30.0)), K, method="ippe_square")
 
 
 def test_a_wrong_ippe_square_pose_falls_back_to_sqpnp(monkeypatch: pytest.MonkeyPatch) -> None:
