@@ -690,16 +690,20 @@ def _writer_side_us(cfg: RunConfig, path: Path, repeat: int) -> float:
 
 
 class _InCall:
-    """A sink in front of the recorder that sums the time spent inside its calls (what the
-    loop's thread spends in recording, without the other core's contention)."""
+    """A sink in front of the recorder that times its calls: their sum (what the loop's thread
+    spends in recording, preemptions by other processes included) and each iteration() call
+    (the median: the recorder's own work per iteration)."""
 
     def __init__(self, rec: Any) -> None:
         self.rec, self.seconds = rec, 0.0
+        self.each: list[float] = []
 
     def iteration(self, r: Any) -> None:
         t0 = time.perf_counter()
         self.rec.iteration(r)
-        self.seconds += time.perf_counter() - t0
+        dt = time.perf_counter() - t0
+        self.seconds += dt
+        self.each.append(dt)
 
     def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
         t0 = time.perf_counter()
@@ -707,20 +711,55 @@ class _InCall:
         self.seconds += time.perf_counter() - t0
 
 
+class _WriterChildren:
+    """Two writer processes for the bench: the real one, and one forked while the module's
+    ``write_ring_rows`` was replaced by a stub that only counts the rows (so that child frees
+    them unencoded): the loop's side of the hand-off (copy, ring, pipe messages, the final
+    safety stop's sync) without the other core's encoding competing for the CPU."""
+
+    def __init__(self) -> None:
+        from spjctl.record import writer
+
+        self._w = writer
+        writer._PROC = None
+        self.real = writer._writer_process()
+        keep = writer.write_ring_rows
+        writer.write_ring_rows = lambda lw, layout, blocks, reasons: sum(len(b) for b in blocks)
+        writer._PROC = None
+        try:
+            self.stub = writer._writer_process()
+        finally:
+            writer.write_ring_rows = keep
+        writer._PROC = self.real
+
+    def use(self, stub: bool) -> None:
+        self._w._PROC = self.stub if stub else self.real
+
+    def close(self) -> None:
+        for p in (self.stub, self.real):
+            if p is not None:
+                p.kill()
+        self._w._PROC = None
+
+
 def _paired_recording(cfg: RunConfig, tmp: Path, pairs: int) -> dict[str, Any]:
     """Loop iteration with the recorder (writer process) vs NullSink, interleaved: each recorded
     run between two unrecorded ones, so drifting machine load hits both alike; the cost is the
-    median of the differences. Then three more recorded runs timing the calls themselves."""
+    median of the differences. The same with the stub writer child (hand-off only), in the same
+    rounds. Then three more recorded runs timing the recorder's calls themselves."""
     from spjctl.driver import make_driver
     from spjctl.loop import run_loop
     from spjctl.record import McapRecorder
 
     n_run = [0]
-
     iterations: list[int] = []
+    children = _WriterChildren()
 
-    def one(record: bool, in_call: bool = False) -> tuple[float, float]:
+    medians: list[float] = []
+
+    def one(record: bool, in_call: bool = False, stub: bool = False) -> tuple[float, float]:
         n_run[0] += 1
+        children.use(stub)
         drv = make_driver(cfg)
         rec = McapRecorder(tmp / f"r{n_run[0]}.mcap", cfg, drv.info) if record else None
         sink = _InCall(rec) if in_call else rec
@@ -734,16 +773,26 @@ def _paired_recording(cfg: RunConfig, tmp: Path, pairs: int) -> dict[str, Any]:
             drv.close()
         n = res.metrics.iterations
         iterations.append(n)
-        return dt / n, (sink.seconds / n if isinstance(sink, _InCall) else 0.0)
+        if isinstance(sink, _InCall):
+            medians.append(statistics.median(sink.each))
+            return dt / n, sink.seconds / n
+        return dt / n, 0.0
 
-    one(False), one(True)  # warm: imports, the writer process's fork, its ring slot
-    nulls, recs, diffs = [], [], []
-    for _ in range(pairs):
-        a, b, c = one(False)[0], one(True)[0], one(False)[0]
-        nulls.append((a + c) / 2)
-        recs.append(b)
-        diffs.append(b - (a + c) / 2)
-    in_call = statistics.median(one(True, True)[1] for _ in range(3))
+    try:
+        one(False), one(True), one(True, stub=True)  # warm: imports, the ring slots
+        nulls, recs, diffs, stub_diffs = [], [], [], []
+        for _ in range(pairs):
+            a, b, c = one(False)[0], one(True)[0], one(False)[0]
+            nulls.append((a + c) / 2)
+            recs.append(b)
+            diffs.append(b - (a + c) / 2)
+            d = one(True, stub=True)[0]
+            e = one(False)[0]
+            stub_diffs.append(d - (c + e) / 2)
+            nulls.append((c + e) / 2)
+        in_call = statistics.median(one(True, True)[1] for _ in range(3))
+    finally:
+        children.close()
     n_med = statistics.median(nulls)
     over = statistics.median(diffs)
     return {
@@ -754,7 +803,11 @@ def _paired_recording(cfg: RunConfig, tmp: Path, pairs: int) -> dict[str, Any]:
         "overhead_us": over * 1e6,
         "overhead_fraction": over / n_med,
         "overhead_us_each": [round(d * 1e6, 1) for d in diffs],
+        "handoff_us": statistics.median(stub_diffs) * 1e6,
+        "handoff_fraction": statistics.median(stub_diffs) / n_med,
+        "handoff_us_each": [round(d * 1e6, 1) for d in stub_diffs],
         "in_call_us": in_call * 1e6,
+        "in_call_median_us": statistics.median(medians) * 1e6,
     }
 
 
@@ -1092,13 +1145,18 @@ def render(result: dict[str, Any]) -> list[Any]:
             f"{rc['overhead_us']:.1f} µs = {100 * rc['overhead_fraction']:.1f} % of {rc['iteration_null_us']:.0f} µs",
             f"< 10 % {_mark(ok)}",
         )
-        t.add_row("  inside the recorder's calls (loop thread)", f"{rc['in_call_us']:.1f} µs", "")
+        if "handoff_us" in rc:
+            t.add_row("  the hand-off only, paired (writer child frees the rows unencoded)",
+                      f"{rc['handoff_us']:.1f} µs = {100 * rc['handoff_fraction']:.1f} %", "")
+        t.add_row("  inside the recorder's calls (loop thread): all / median iteration() call",
+                  f"{rc['in_call_us']:.1f} / {rc['in_call_median_us']:.1f} µs", "")
         if "episode" in rc:
             ep = rc["episode"]
             frac, null_us = 100 * ep["overhead_fraction"], ep["iteration_null_us"]
             t.add_row(
                 f"  same, the 180° episode ({ep['iterations']:.0f} it)",
-                f"{ep['overhead_us']:.1f} µs = {frac:.1f} % of {null_us:.0f} µs (in calls {ep['in_call_us']:.1f} µs)",
+                f"{ep['overhead_us']:.1f} µs = {frac:.1f} % of {null_us:.0f} µs (hand-off {ep['handoff_us']:.1f},"
+                f" in calls {ep['in_call_us']:.1f} µs)",
                 "",
             )
         t.add_row("  recorder open + finalize", f"{rc['open_close_ms']:.1f} ms", "")

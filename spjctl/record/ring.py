@@ -37,8 +37,6 @@ from spjctl.step import ControlOutput
 N_SCALARS = 12
 K, T, FLAGS, REASON, SIGMA, LAM, DELTA, ERR_NORM, ERR_INF, COND, RANK = range(11)
 F_VALID, F_OUT, F_TIE, F_CMO, F_EJE, F_CMO_TRUE, F_FMC, F_FMO = (1 << i for i in range(8))
-#: The flags of the optional arrays, in the order of the row's arrays (None: always present).
-_ARRAY_FLAGS = (None, None, None, F_CMO, F_EJE, F_CMO_TRUE, F_OUT, None, F_FMC, F_FMO)
 
 _F64 = np.dtype(np.float64)  # the canonical instance: an array of float64 has this very object
 _SCALARS = struct.Struct("<11d")
@@ -237,17 +235,36 @@ def row_record(layout: RowLayout, row: np.ndarray, reasons: list[str]) -> tuple[
     the :class:`~spjctl.sink.IterationRecord` (head = (k, t, valid, reason, out, image); out =
     (sigma, mode, lam, delta, err_norm, err_inf, cond, rank, tie_break) or None when held; the
     arrays flat views of the row, None where absent)."""
-    k, t, flags, reason, sigma, lam, delta, en, ei, cond, rank = row[:11].tolist()
+    return _record(layout, row, row[:11].tolist(), reasons)
+
+
+def block_records(layout: RowLayout, rows: np.ndarray, reasons: list[str]) -> Any:
+    """:func:`row_record` of each row of a block, in order (the scalars of the whole block are
+    turned into Python numbers at once)."""
+    for row, scalars in zip(rows, rows[:, :11].tolist(), strict=True):
+        yield _record(layout, row, scalars, reasons)
+
+
+def _record(layout: RowLayout, row: np.ndarray, scalars: list[float],
+            reasons: list[str]) -> tuple[tuple[Any, ...], list[Any]]:
+    k, t, flags, reason, sigma, lam, delta, en, ei, cond, rank = scalars
     flags = int(flags)
     out = None
     if flags & F_OUT:
         sigma = int(sigma)
         out = (sigma, _mode(sigma), lam, delta, en, ei, cond, int(rank), bool(flags & F_TIE))
     head = (int(k), t, bool(flags & F_VALID), reasons[int(reason)], out, None)
-    arrays: list[Any] = []
-    for sl, flag in zip(layout.slices, _ARRAY_FLAGS, strict=True):
-        arrays.append(row[sl] if flag is None or flags & flag else None)
-    return head, arrays
+    sl = layout.slices
+    return head, [
+        row[sl[0]], row[sl[1]], row[sl[2]],
+        row[sl[3]] if flags & F_CMO else None,
+        row[sl[4]] if flags & F_EJE else None,
+        row[sl[5]] if flags & F_CMO_TRUE else None,
+        row[sl[6]] if flags & F_OUT else None,
+        row[sl[7]],
+        row[sl[8]] if flags & F_FMC else None,
+        row[sl[9]] if flags & F_FMO else None,
+    ]
 
 
 def finite_rows(layout: RowLayout, rows: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from spjctl.geometry import quaternion_from_matrix
-from spjctl.record.ring import RowLayout, RowRing, finite_rows, row_record
+from spjctl.record.ring import RowLayout, RowRing, block_records, finite_rows
 from spjctl.record.schemas import (
     SCHEMAS,
     T_ANNOT,
@@ -285,6 +285,7 @@ class _LogWriter:
         self._w = foxglove.open_mcap(self._f, context=self._ctx, writer_options=opts)
         self.law = law
         self._ch: dict[str, Any] = {}
+        self._log: dict[str, Any] = {}  # topic -> the channel's native log
         for topic in self.EAGER:
             self._channel(topic)
         for name, data in meta.items():
@@ -323,8 +324,12 @@ class _LogWriter:
         self.check()
 
     def add(self, topic: str, ns: int, payload: bytes) -> None:
-        ch = self._ch.get(topic)
-        (ch or self._channel(topic)).log(payload, log_time=ns)
+        log = self._log.get(topic)
+        if log is None:
+            log = self._log[topic] = self._channel(topic).base.log
+        # The SDK's native log(bytes, log_time): what Channel.log calls for bytes, without its
+        # Python checks (2.5 us a message, ~10 us of the writer's ~40 us an iteration).
+        log(payload, ns)
         if self._live is not None:
             self._live.log(topic, ns, payload)
 
@@ -384,7 +389,18 @@ class _LogWriter:
                 "held": False,
             }
             cmd = a[6]
-        self.add(T_CTRL, ns, _dumps(clean(ctrl)))
+            # clean() keeps finite Python floats, ints, bools and strings as they are: skipped
+            # when those are all there is (the ring's rows always; 5 us of the writer's row).
+            d = ctrl["delta_deg"]
+            if (t.__class__ is float and lam.__class__ is float and err_norm.__class__ is float
+                    and err_inf.__class__ is float and cond.__class__ is float and sigma.__class__ is int
+                    and rank.__class__ is int and tie_break.__class__ is bool and mode.__class__ is str
+                    and math.isfinite(t + lam + d + err_norm + err_inf + cond)):
+                self.add(T_CTRL, ns, _dumps(ctrl))
+            else:
+                self.add(T_CTRL, ns, _dumps(clean(ctrl)))
+        if out is None:
+            self.add(T_CTRL, ns, _dumps(clean(ctrl)))
         cmd_msg = {"k": k, "t": t, "qdot_cmd": cmd, "qdot_applied": a[7]}
         self.add(T_CMD, ns, _dumps(cmd_msg if finite else clean(cmd_msg)))
         stamp = _stamp(ns)
@@ -565,8 +581,8 @@ def write_ring_rows(lw: _LogWriter, layout: RowLayout, blocks: list[np.ndarray],
     """Encode ring rows (one or two blocks, in order) into ``lw``; how many."""
     n = 0
     for blk in blocks:
-        for row, finite in zip(blk, finite_rows(layout, blk).tolist(), strict=True):
-            head, arrays = row_record(layout, row, reasons)
+        for (head, arrays), finite in zip(block_records(layout, blk, reasons), finite_rows(layout, blk).tolist(),
+                                          strict=True):
             lw.row(head, arrays, finite)
         n += len(blk)
     return n
@@ -760,7 +776,18 @@ class _OpenLog:
         return left
 
 
+def _batch_scheduling() -> None:
+    """Linux SCHED_BATCH for the writer process: it never preempts the loop when it wakes up.
+    Measured: a pipe write wakes its reader "synchronously" (the kernel runs the woken writer
+    on the loop's core at once), and the loop's 200-byte event write then returned only after
+    the writer had encoded its backlog: 5-12 ms per mode_switch event, 60-190 us with
+    SCHED_BATCH (load 4.6 on 2 cores). Same priority otherwise; allowed without privileges."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+
+
 def _serve(rx: Any, tx: Any, arena: Any = None, slot_bytes: int = 0) -> None:
+    _batch_scheduling()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # The parent's objects were copied by fork: never collect (and finalize) any of them here.
