@@ -54,7 +54,7 @@ def log_config(data: LogData, check_driver: bool = False) -> RunConfig:
     """The recorded config (open-loop replay needs no driver: its model is not checked)."""
     with malformed(lambda: f"{data.path}: metadata spjctl.config"):
         raw = data.config
-        tb = raw.get("controller", {}).get("tie_break") if isinstance(raw, dict) else None
+        tb = raw.get("controller", {}).get("tie_break")  # (data.config is a mapping or raised)
         if isinstance(tb, dict) and "tol" not in tb and "rule" not in tb:
             # Recorded before issue 13's tie break: replay with the rule it ran (tie_break.rule "band").
             raw = {**raw, "controller": {**raw["controller"], "tie_break": {**tb, "rule": "band"}}}
@@ -194,7 +194,7 @@ def replay_data(data: LogData, tolerance: float = 0.0, allow_partial: bool = Fal
     obs_msgs, cmd_msgs = data.topic(T_OBS), data.topic(T_CMD)
     with malformed(lambda: f"{data.path}: {T_CMD} messages"):
         cmds = {_k(data, T_CMD, c): c for c in cmd_msgs}
-    at: dict[str, object] = {"i": None, "k": None}  # the record being replayed, for the error
+    at: dict[str, object] = {}  # the record being replayed, for the error (set before anything can fail)
     with malformed(lambda: f"{data.path}: {T_OBS} message {at['i']} (k = {clip(at['k'], 30)}) or its {T_CMD}"):
         return _replay_steps(data, obs_msgs, cmds, ctrl, tolerance, at)
 

@@ -13,6 +13,7 @@ import copy
 import math
 from pathlib import Path
 
+import log_helpers
 import numpy as np
 import orjson
 import pytest
@@ -25,7 +26,9 @@ from spjctl.replay import (
     command_diff,
     controller_from_log,
     log_config,
+    replay,
     replay_data,
+    resim,
     resim_config,
     resim_data,
 )
@@ -131,6 +134,35 @@ def test_a_log_ending_between_observation_and_command_stops_there(log: LogData) 
     assert rep.steps == 8 and rep.ok
 
 
+def test_a_pose_left_out_is_not_a_malformed_record(log: LogData) -> None:
+    log.messages[T_OBS][3]["cMo"] = None  # a step without a pose estimate: the controller runs without
+    assert replay_data(log).steps == N
+
+
+def test_replay_and_resim_of_files_refuse_partial_and_default_to_exact(run12: LogData, tmp_path: Path) -> None:
+    cut = tmp_path / "cut.mcap"
+    raw = run12.path.read_bytes()
+    cut.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(PartialLogError, match=f"^partial log: {cut}: "):
+        replay(cut)
+    whole = [c for c in log_helpers.chunks(run12.path) if c.end <= len(raw) // 2]  # the chunks kept
+    obs = {m["k"] for c in whole for t, _, m in c.messages if t == T_OBS}
+    cmds = {m["k"] for c in whole for t, _, m in c.messages if t == T_CMD}
+    assert replay(cut, allow_partial=True).steps == len(obs & cmds)
+
+    def nudge(topic: str, m: dict) -> dict:
+        if topic == T_OBS and m["k"] == 6:
+            m["q"][1] += 0.5
+        if topic == T_CMD and m["k"] == 7:
+            m["qdot_cmd"][0] += 0.5
+        return m
+
+    moved = tmp_path / "moved.mcap"
+    log_helpers.rewrite(run12.path, moved, nudge)
+    assert replay(moved).first_mismatch == 7  # the default tolerance is 0
+    assert resim(moved).first_mismatch == 6
+
+
 def test_a_partial_log_needs_allow_partial(log: LogData) -> None:
     log.problems.append(f"{log.path}: damaged chunk at byte 99")
     with pytest.raises(PartialLogError, match=r"^partial log: .*damaged chunk at byte 99$"):
@@ -199,6 +231,29 @@ def test_a_command_of_the_wrong_length_is_named(log: LogData) -> None:
     with pytest.raises(LogError) as e:
         replay_data(log)
     assert str(e.value) == f"{log.path}: {T_CMD} for {T_OBS} message k=4: field qdot_cmd has 5 values, not 6"
+
+
+def test_a_long_k_or_reason_is_cut_in_the_error(log: LogData) -> None:
+    log.messages[T_CMD][3]["k"] = "7" * 30
+    with pytest.raises(LogError) as e:
+        replay_data(log)
+    assert str(e.value) == f"{log.path}: {T_CMD} message: field k is '{'7' * 20}', not an iteration number"
+    log.messages[T_CMD][3]["k"] = 3
+    log.metadata["driver_info"]["n_joints"] = "x" * 200
+    with pytest.raises(LogError) as e:
+        replay_data(log)
+    why = "invalid literal for int() with base 10: '" + "x" * 200 + "'"
+    assert str(e.value) == f"{log.path}: metadata driver_info.n_joints: malformed ({why[:120]})"
+
+
+def test_an_observation_error_names_its_k_clipped(log: LogData) -> None:
+    big = 10**40  # an iteration number (an int), 41 digits
+    log.messages[T_OBS][4]["k"] = big
+    log.messages[T_CMD][4]["k"] = big
+    log.messages[T_OBS][4]["s"][0] = math.nan
+    with pytest.raises(LogError) as e:
+        replay_data(log)
+    assert str(e.value).startswith(f"{log.path}: {T_OBS} message 4 (k = {str(big)[:27]}...) or its {T_CMD}: malformed")
 
 
 def test_an_overlong_k_is_clipped_in_the_error(log: LogData) -> None:

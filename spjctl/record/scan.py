@@ -82,7 +82,6 @@ class Scan:
     attachments: list[Attachment] = field(default_factory=list)
     statistics: Statistics | None = None  # from an intact summary only
     complete: bool = False  # the file reached a valid footer
-    summary_ok: bool = False
     chunks_ok: int = 0
     chunks_bad: int = 0
     problems: list[str] = field(default_factory=list)  # one line each: what was dropped and why
@@ -211,7 +210,7 @@ class _Walker:
         """A metadata, schema, channel or attachment record at ``pos`` whose length field is
         damaged, read by its own fields; taken only if a valid record (or the end) follows."""
         raw = self.raw
-        op = raw[pos] if pos < len(raw) else -1
+        op = raw[pos]  # the walk calls this inside the file only
         if op not in (Opcode.METADATA, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.ATTACHMENT):
             return None
         stream = ReadDataStream(io.BytesIO(raw[pos + 9 :]))
@@ -308,9 +307,7 @@ class _Walker:
     def walk(self) -> None:
         raw, s = self.raw, self.scan
         pos = len(MAGIC)
-        while pos < len(raw):
-            if pos == len(raw) - len(MAGIC) and raw[pos:] == MAGIC and s.complete:
-                return
+        while pos < len(raw):  # (the footer's magic: no record there, and the file is complete)
             try:
                 end, rec = self.record_at(pos)
             except DamagedError as exc:
@@ -386,7 +383,6 @@ class _Walker:
                 pos = end
         except DamagedError:
             return
-        s.summary_ok = True
         for rec in recs:
             if isinstance(rec, Statistics):
                 s.statistics = rec

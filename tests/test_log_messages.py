@@ -1,0 +1,244 @@
+"""What a reader of a log sees, message by message, from hand-made iterations (the inline writer,
+read back with the official ``mcap`` reader): every value below is derived by hand from the
+records written (times in ns as sec/nsec, link transforms of a two-joint URDF at known q,
+the camera's K and P, s* in pixels, the target's square, the events' log lines and levels).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+import pytest
+from mcap.reader import make_reader
+
+from spjctl.config import load_config
+from spjctl.controller import ControlOutput
+from spjctl.driver import DriverInfo, Observation
+from spjctl.record import McapRecorder, read_log
+from spjctl.sink import IterationRecord
+
+S45 = math.sin(math.pi / 4)  # = cos(pi/4): the quaternion of a quarter turn
+URDF = """<robot name="two">
+  <link name="base_link"/><link name="link1"/><link name="link2"/><link name="camera"/>
+  <joint name="j1" type="revolute"><parent link="base_link"/><child link="link1"/>
+    <origin xyz="0 0 0.5"/><axis xyz="0 0 2"/></joint>
+  <joint name="j2" type="continuous"><parent link="link1"/><child link="link2"/>
+    <origin xyz="0.25 0 0" rpy="1.5707963267948966 0 0"/></joint>
+  <joint name="cam" type="fixed"><parent link="link2"/><child link="camera"/>
+    <origin xyz="0.1 0 0" rpy="0 0 1.5707963267948966"/></joint>
+</robot>"""
+S_STAR = [[0.1, 0.2], [-0.1, 0.2], [-0.1, -0.2], [0.1, -0.2]]
+
+
+def _info(urdf: str | None = URDF, intrinsics: Any = (800.0, 810.0, 320.0, 240.0, 640, 480)) -> DriverInfo:
+    return DriverInfo(name="two", n_joints=2, q_min=np.array([-1.0, -np.inf]), q_max=np.array([1.0, np.inf]),
+                      qdot_max=np.array([0.5, 0.5]), eMc=np.eye(4), roll_joint=1, s_star=np.array(S_STAR),
+                      feature_noise=0.002, urdf=urdf, intrinsics=intrinsics, injected={"depth_scale": 1.1})
+
+
+FMO = np.array([[1.0, 0, 0, 0.5], [0, 0, -1, 0.25], [0, 1, 0, 2.0], [0, 0, 0, 1]])  # a quarter turn about x
+FMC = np.array([[0.0, -1, 0, 1.0], [1, 0, 0, 2.0], [0, 0, 1, 3.0], [0, 0, 0, 1]])  # a quarter turn about z
+
+
+def _step(k: int, t: float, s: list[list[float]], image: bool = False, held: bool = False) -> IterationRecord:
+    obs = Observation(t=t, q=np.array([math.pi / 2, math.pi]), s=np.array(s), Z=np.ones(4), cMo=np.eye(4),
+                      cMo_true=np.eye(4), fMc_true=FMC, fMo_true=FMO,
+                      image=np.full((16, 16), 128, dtype=np.uint8) if image else None,
+                      corners_px=np.array([[10.0, 20.0], [30.0, 40.0]]) if image else None)
+    out = None if held else ControlOutput(qdot=np.array([0.25, -0.5]), sigma=1, lam=0.5, delta=-math.pi / 4,
+                                          err_norm=0.125, err_inf=0.0625, cond=2.0, rank=2, tie_break=False)
+    return IterationRecord(k=k, obs=obs, eJe=None if held else np.ones((6, 2)), out=out,
+                           applied=np.array([0.0, 0.0]) if held else np.array([0.25, -0.5]))
+
+
+def _by_topic(path: Path) -> dict[str, list[tuple[int, dict[str, Any]]]]:
+    out: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    with open(path, "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages(log_time_order=False):
+            out.setdefault(ch.topic, []).append((m.log_time, json.loads(m.data)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def viewer_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    p = tmp_path_factory.mktemp("msgs") / "view.mcap"
+    cfg = load_config(None, ["record.writer=inline", "camera.kind=rendered", "camera.depth=estimated",
+                             "record.image_every=1", "target.half_size=0.05"])
+    with McapRecorder(p, cfg, _info()) as rec:
+        rec.iteration(_step(0, 1.5, [[0.1, 0.1], [0.2, 0.2], [0.3, 0.3], [0.4, 0.4]], image=True))
+        rec.iteration(_step(1, 1.54, [[0.1, 0.1], [0.2, 0.2], [0.3, 0.3], [0.4, 0.4]], held=True))
+        rec.iteration(_step(2, 2.000000001, [[0.2, 0.1], [0.2, 0.2], [0.3, 0.3], [0.4, 0.4]], image=True))
+        rec.event(2.0, "mode_switch", {"k": 2, "from": 2, "to": 1})
+        rec.event(2.0, "timing", {"p50_ms": 1.5})
+        rec.event(2.0, "safety_stop", {"reason": "deadline", "detail": "late"})
+        rec.event(2.0, "safety_stop", {"reason": "converged", "detail": "done"})
+        rec.event(2.0, "end", {"reason": "budget", "detail": "3 iterations"})
+    return p
+
+
+def test_stamps_are_the_log_time_in_sec_and_nsec(viewer_log: Path) -> None:
+    msgs = _by_topic(viewer_log)
+    tf = msgs["/tf"]
+    assert [t for t, _ in tf] == [1_500_000_000, 1_540_000_000, 2_000_000_001]
+    assert [m["transforms"][0]["timestamp"] for _, m in tf] == [
+        {"sec": 1, "nsec": 500_000_000}, {"sec": 1, "nsec": 540_000_000}, {"sec": 2, "nsec": 1}]
+    (t_img, img), _ = msgs["/camera/image"]
+    assert t_img == 1_500_000_000 and img["timestamp"] == {"sec": 1, "nsec": 500_000_000}
+    assert img["frame_id"] == "camera" and img["format"] == "jpeg"
+
+
+def test_the_arm_is_drawn_link_by_link_at_q(viewer_log: Path) -> None:
+    _, m = _by_topic(viewer_log)["/tf"][0]
+    tfs = {(x["parent_frame_id"], x["child_frame_id"]): x for x in m["transforms"]}
+    assert list(tfs) == [("world", "base_link"), ("base_link", "link1"), ("link1", "link2"), ("link2", "camera"),
+                         ("world", "target")]
+    ident = tfs[("world", "base_link")]
+    assert ident["translation"] == {"x": 0.0, "y": 0.0, "z": 0.0}
+    assert ident["rotation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+
+    def close(got: dict[str, float], want: dict[str, float]) -> None:
+        assert set(got) == set(want)
+        for key in want:
+            assert got[key] == pytest.approx(want[key], abs=1e-15), key
+
+    # j1: origin (0, 0, 0.5), then q1 = pi/2 about its (normalized) axis z: (0, 0, sin 45, cos 45)
+    j1 = tfs[("base_link", "link1")]
+    assert j1["translation"] == {"x": 0.0, "y": 0.0, "z": 0.5}
+    close(j1["rotation"], {"x": 0.0, "y": 0.0, "z": S45, "w": S45})
+    # j2: origin rpy roll pi/2, then q2 = pi about the default axis x: a half turn more, 3/4 turn about x
+    j2 = tfs[("link1", "link2")]
+    assert j2["translation"] == {"x": 0.25, "y": 0.0, "z": 0.0}
+    close(j2["rotation"], {"x": math.sin(3 * math.pi / 4), "y": 0.0, "z": 0.0, "w": math.cos(3 * math.pi / 4)})
+    # fixed: its origin only, yaw pi/2
+    cam = tfs[("link2", "camera")]
+    assert cam["translation"] == {"x": 0.1, "y": 0.0, "z": 0.0}
+    close(cam["rotation"], {"x": 0.0, "y": 0.0, "z": S45, "w": S45})
+    # the target from fMo_true: its translation column and a quarter turn about x
+    tgt = tfs[("world", "target")]
+    assert tgt["translation"] == {"x": 0.5, "y": 0.25, "z": 2.0}
+    close(tgt["rotation"], {"x": S45, "y": 0.0, "z": 0.0, "w": S45})
+    # every iteration carries the target's (unchanged) transform, for a viewer that seeks
+    for _, later in _by_topic(viewer_log)["/tf"][1:]:
+        assert later["transforms"][-1]["child_frame_id"] == "target"
+        assert later["transforms"][-1]["translation"] == {"x": 0.5, "y": 0.25, "z": 2.0}
+
+
+def test_the_camera_calibration(viewer_log: Path) -> None:
+    cal = _by_topic(viewer_log)["/camera/calibration"]
+    # once at the first iteration (the frustum), then with each frame
+    assert [t for t, _ in cal] == [1_500_000_000, 1_500_000_000, 2_000_000_001]
+    _, c = cal[0]
+    assert c == {
+        "timestamp": {"sec": 1, "nsec": 500_000_000}, "frame_id": "camera", "width": 640, "height": 480,
+        "distortion_model": "plumb_bob", "D": [0.0] * 5,
+        "K": [800.0, 0.0, 320.0, 0.0, 810.0, 240.0, 0.0, 0.0, 1.0],
+        "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        "P": [800.0, 0.0, 320.0, 0.0, 0.0, 810.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+    }
+
+
+def test_the_annotations_s_star_corners_and_trails_in_pixels(viewer_log: Path) -> None:
+    ann = _by_topic(viewer_log)["/camera/annotations"]
+    assert [t for t, _ in ann] == [1_500_000_000, 2_000_000_001]
+    _, first = ann[0]
+    red, green, cyan = ({"r": 1.0, "g": 0.15, "b": 0.15, "a": 1.0}, {"r": 0.1, "g": 0.9, "b": 0.2, "a": 1.0},
+                        {"r": 0.2, "g": 0.7, "b": 1.0, "a": 0.9})
+    # s* at u = px x + u0, v = py y + v0
+    s_star_px = [{"x": 800 * x + 320, "y": 810 * y + 240} for x, y in S_STAR]
+    kinds = [(p["type"], p["outline_color"], p["thickness"]) for p in first["points"]]
+    assert kinds == [(2, green, 1.5), (1, green, 6.0), (1, red, 8.0)]  # no trail yet: one point per feature
+    for p in first["points"][:2]:
+        assert p["points"] == [{"x": pytest.approx(q["x"], abs=1e-12), "y": pytest.approx(q["y"], abs=1e-12)}
+                               for q in s_star_px]
+    assert first["points"][2]["points"] == [{"x": 10.0, "y": 20.0}, {"x": 30.0, "y": 40.0}]
+    assert [(t["text"], t["position"]) for t in first["texts"]] == [("0", {"x": 16.0, "y": 14.0}),
+                                                                     ("1", {"x": 36.0, "y": 34.0})]
+    assert all(t["text_color"] == red and t["font_size"] == 14.0 for t in first["texts"])
+    # the second frame: feature 0 moved 80 px (0.1 in x), the others did not: one trail of two points
+    _, second = ann[1]
+    trails = [p for p in second["points"] if p["type"] == 3]
+    assert len(trails) == 1 and trails[0]["outline_color"] == cyan
+    assert trails[0]["points"] == [{"x": pytest.approx(400.0), "y": pytest.approx(321.0)},
+                                   {"x": pytest.approx(480.0), "y": pytest.approx(321.0)}]
+
+
+def test_the_target_scene(viewer_log: Path) -> None:
+    ((t, scene),) = _by_topic(viewer_log)["/target/scene"]
+    assert t == 1_500_000_000
+    (e,) = scene["entities"]
+    assert e["frame_id"] == "target" and e["timestamp"] == {"sec": 1, "nsec": 500_000_000}
+    (cube,) = e["cubes"]
+    assert cube["size"] == {"x": 0.1, "y": 0.1, "z": 0.002}
+    assert [(s["pose"]["position"]["x"], s["pose"]["position"]["y"]) for s in e["spheres"]] == [
+        (-0.05, -0.05), (0.05, -0.05), (0.05, 0.05), (-0.05, 0.05)]
+
+
+def test_the_urdf_is_published_once(viewer_log: Path) -> None:
+    ((t, m),) = _by_topic(viewer_log)["/robot_description"]
+    assert t == 1_500_000_000 and m == {"data": URDF}
+
+
+def test_events_as_log_lines_with_their_level(viewer_log: Path) -> None:
+    lines = [(m["level"], m["message"]) for _, m in _by_topic(viewer_log)["/spjctl/log"]]
+    assert lines == [
+        (2, "mode_switch at k=2: sigma 2 -> 1"),
+        (2, 'timing: {"p50_ms":1.5}'),
+        (3, "safety_stop: deadline (late)"),  # a stop that is not the run's success is a warning
+        (2, "safety_stop: converged (done)"),
+        (4, "end: budget (3 iterations)"),  # a run that did not converge ends in an error line
+    ]
+    _, first = _by_topic(viewer_log)["/spjctl/log"][0]
+    assert first["timestamp"] == {"sec": 2, "nsec": 0} and first["name"] == "spjctl"
+
+
+def test_controller_and_command_of_a_step_and_of_a_held_step(viewer_log: Path) -> None:
+    data = read_log(viewer_log)
+    c0, c1, _ = data.topic("/spjctl/controller")
+    assert c0["delta_deg"] == pytest.approx(-45.0, abs=1e-12) and c0["sigma"] == 1 and c0["mode"] == "full"
+    assert (c0["lam"], c0["err_norm"], c0["err_inf"], c0["cond"], c0["rank"]) == (0.5, 0.125, 0.0625, 2.0, 2)
+    assert c0["held"] is False and c1["held"] is True and c1["sigma"] is None and c1["delta_deg"] is None
+    cmds = data.topic("/spjctl/command")
+    assert [c["qdot_cmd"] for c in cmds] == [[0.25, -0.5], [0.0, 0.0], [0.25, -0.5]]
+    assert [c["qdot_applied"] for c in cmds] == [[0.25, -0.5], [0.0, 0.0], [0.25, -0.5]]
+    o0 = data.topic("/spjctl/observation")[0]
+    assert o0["cMo_true"] == np.eye(4).ravel().tolist() and o0["q"] == [math.pi / 2, math.pi]
+
+
+def test_the_driver_facts_in_the_metadata(viewer_log: Path) -> None:
+    with open(viewer_log, "rb") as f:
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    di = meta["driver_info"]
+    assert di["name"] == "two" and di["n_joints"] == "2" and di["roll_joint"] == "1"
+    assert orjson.loads(di["eMc"]) == np.eye(4).ravel().tolist()
+    assert orjson.loads(di["q_min"]) == [-1.0, None] and orjson.loads(di["q_max"]) == [1.0, None]  # inf: null
+    assert orjson.loads(di["qdot_max"]) == [0.5, 0.5]
+    assert orjson.loads(di["s_star"]) == [v for xy in S_STAR for v in xy]
+    assert di["feature_noise"] == "0.002" and orjson.loads(di["injected"]) == {"depth_scale": 1.1}
+    assert "kinematics" not in di  # no arm model given
+    sp = meta["spjctl"]
+    assert sp["schema_version"] == "2" and sp["seed"] == "0" and sp["driver"] == "viper850-sim"
+    assert orjson.loads(sp["config"])["target"]["half_size"] == 0.05
+    assert {"spjctl", "python", "numpy", "mcap"} <= set(orjson.loads(sp["versions"]))
+
+
+def test_without_a_urdf_the_tf_is_the_camera_and_target_poses(tmp_path: Path) -> None:
+    p = tmp_path / "plain.mcap"
+    cfg = load_config(None, ["record.writer=inline"])
+    with McapRecorder(p, cfg, _info(urdf=None, intrinsics=None)) as rec:
+        rec.iteration(_step(0, 0.25, S_STAR))
+        rec.iteration(_step(1, 0.5, S_STAR))
+    msgs = _by_topic(p)
+    assert "/robot_description" not in msgs and "/camera/calibration" not in msgs
+    (_, tf0), (_, tf1) = msgs["/tf"]
+    cam = tf0["transforms"][0]
+    assert (cam["parent_frame_id"], cam["child_frame_id"]) == ("world", "camera")
+    assert cam["timestamp"] == {"sec": 0, "nsec": 250_000_000}
+    assert cam["translation"] == {"x": 1.0, "y": 2.0, "z": 3.0}
+    assert cam["rotation"] == pytest.approx({"x": 0.0, "y": 0.0, "z": S45, "w": S45}, abs=1e-15)
+    assert [x["child_frame_id"] for x in tf0["transforms"]] == ["camera", "target"]
+    assert [x["child_frame_id"] for x in tf1["transforms"]] == ["camera"]  # the target does not move: once
