@@ -242,3 +242,124 @@ def test_without_a_urdf_the_tf_is_the_camera_and_target_poses(tmp_path: Path) ->
     assert cam["rotation"] == pytest.approx({"x": 0.0, "y": 0.0, "z": S45, "w": S45}, abs=1e-15)
     assert [x["child_frame_id"] for x in tf0["transforms"]] == ["camera", "target"]
     assert [x["child_frame_id"] for x in tf1["transforms"]] == ["camera"]  # the target does not move: once
+
+
+# -- the URDF read by the writer ------------------------------------------------------------------
+def _joint(kind: str = "revolute", origin: str = '<origin xyz="0 0 0" rpy="0 0 0"/>', axis: str = "",
+           parent: str = '<parent link="a"/>', child: str = '<child link="b"/>', name: str = "j") -> str:
+    return f'<robot name="r"><joint name="{name}" type="{kind}">{parent}{child}{origin}{axis}</joint></robot>'
+
+
+def test_a_joint_turns_after_its_origin() -> None:
+    from spjctl.record.urdf import LinkTransforms, parse_urdf
+
+    # origin: a quarter turn about z; the joint: a quarter turn about its axis x, after it.
+    # q = qz * qx = (0.5, 0.5, 0.5, 0.5) (the other order would give (0.5, -0.5, 0.5, 0.5))
+    root, joints = parse_urdf(_joint(origin='<origin xyz="1 2 3" rpy="0 0 1.5707963267948966"/>',
+                                     axis='<axis xyz="1 0 0"/>'))
+    assert root == "a" and [(j.parent, j.child, j.index) for j in joints] == [("a", "b", 0)]
+    (tf,) = LinkTransforms(joints)({"sec": 0, "nsec": 0}, np.array([math.pi / 2]))
+    assert tf["translation"] == {"x": 1.0, "y": 2.0, "z": 3.0}
+    for key in "xyzw":
+        assert tf["rotation"][key] == pytest.approx(0.5, abs=1e-15), key
+    # rpy is fixed-axis roll, pitch, yaw: R = Rz(y) Ry(p) Rx(r); roll and yaw a quarter turn each
+    _, (j,) = parse_urdf(_joint(kind="fixed", origin='<origin rpy="1.5707963267948966 0 1.5707963267948966"/>'))
+    assert j.quat == pytest.approx((0.5, 0.5, 0.5, 0.5), abs=1e-15) and j.index == -1
+    _, (j,) = parse_urdf(_joint(kind="fixed", origin='<origin rpy="0 1.5707963267948966 0"/>'))
+    assert j.quat == pytest.approx((0.0, S45, 0.0, S45), abs=1e-15)
+    _, (j,) = parse_urdf(_joint(kind="fixed", origin=""))  # no origin: identity at the parent's origin
+    assert j.xyz == (0.0, 0.0, 0.0) and j.quat == pytest.approx((0.0, 0.0, 0.0, 1.0), abs=1e-15)
+    _, (j,) = parse_urdf(_joint(kind="continuous", origin=""))  # no axis: x
+    assert j.axis == (1.0, 0.0, 0.0) and j.index == 0
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("<robot><joint", "not XML: "),
+        (_joint(parent=""), "joint j: no parent or child link"),
+        (_joint(child='<child link=""/>'), "joint j: no parent or child link"),
+        (_joint(origin='<origin xyz="0 0"/>'), "joint j origin xyz: not 3 finite numbers: '0 0'"),
+        (_joint(origin='<origin rpy="0 nan 0"/>'), "joint j origin rpy: not 3 finite numbers: '0 nan 0'"),
+        (_joint(origin='<origin xyz="0 zero 0"/>'), "joint j origin xyz: not 3 numbers: '0 zero 0'"),
+        (_joint(axis='<axis xyz="0 0 0"/>'), "joint j: zero axis"),
+        (_joint(kind="prismatic"), "joint j: type 'prismatic' is not revolute, continuous or fixed"),
+        ('<robot><joint name="x" type="fixed"><parent link="a"/><child link="a"/></joint></robot>', "no root link"),
+    ],
+)
+def test_a_urdf_that_is_not_a_kinematic_tree(text: str, message: str) -> None:
+    from spjctl.record.urdf import UrdfError, parse_urdf
+
+    with pytest.raises(UrdfError) as e:
+        parse_urdf(text)
+    assert str(e.value).startswith(message) and (message.endswith(": ") or str(e.value) == message)
+
+
+def test_movable_joints_take_q_in_document_order() -> None:
+    from spjctl.record.urdf import LinkTransforms, parse_urdf
+
+    text = ('<robot name="r">'
+            '<joint name="f" type="fixed"><parent link="a"/><child link="b"/></joint>'
+            '<joint name="m1" type="revolute"><parent link="b"/><child link="c"/><axis xyz="0 0 1"/></joint>'
+            '<joint name="m2" type="revolute"><parent link="c"/><child link="d"/><axis xyz="0 0 1"/></joint>'
+            "</robot>")
+    root, joints = parse_urdf(text)
+    assert root == "a" and [j.index for j in joints] == [-1, 0, 1]
+    tfs = LinkTransforms(joints)({"sec": 3, "nsec": 4}, np.array([math.pi, 0.0]))
+    assert [t["rotation"]["z"] for t in tfs] == pytest.approx([0.0, 1.0, 0.0], abs=1e-15)
+    assert [t["rotation"]["w"] for t in tfs] == pytest.approx([1.0, 0.0, 1.0], abs=1e-15)
+    assert all(t["timestamp"] == {"sec": 3, "nsec": 4} for t in tfs)
+
+
+# -- the JSON encoding of version 2 ---------------------------------------------------------------------
+def test_clean_leaves_out_what_json_cannot_carry_and_restore_puts_none_back() -> None:
+    from spjctl.record.schemas import clean, restore
+
+    a = np.array([1.0, 2.0])
+    d = {"none": None, "nan": math.nan, "inf": -math.inf, "x": 1.5, "i": 3, "s": "txt", "b": False,
+         "arr": a, "bad_arr": np.array([1.0, math.nan]), "ints": np.array([1, 2]), "f64": np.float64(0.25),
+         "f64_nan": np.float64(math.nan), "f32": np.float32(0.5),
+         "sub": {"y": None, "z": 2.0, "deeper": {"w": math.inf}}}
+    out = clean(d)
+    assert out["unset"] == ["none", "nan", "inf", "bad_arr", "f64_nan"]
+    assert out["x"] == 1.5 and out["i"] == 3 and out["s"] == "txt" and out["b"] is False
+    assert out["arr"] is a and out["ints"].tolist() == [1, 2]
+    assert out["f64"] == 0.25 and out["f64"].__class__ is float and out["f32"] == 0.5 and out["f32"].__class__ is float
+    assert out["sub"] == {"z": 2.0, "deeper": {"unset": ["w"]}, "unset": ["y"]}
+    assert clean({"k": 1}) == {"k": 1}  # nothing left out: no "unset" key
+    back = restore(orjson.loads(orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY)))
+    assert back["none"] is None and back["nan"] is None and back["bad_arr"] is None and "unset" not in back
+    assert back["sub"] == {"z": 2.0, "y": None, "deeper": {"w": None}}
+    assert restore({"a": 1, "unset": []}) == {"a": 1}
+
+
+def test_dataclass_fields_become_single_typed_schema_properties() -> None:
+    import dataclasses
+
+    from spjctl.record.schemas import _dataclass_properties
+
+    @dataclasses.dataclass
+    class D:
+        n: int
+        x: float
+        name: str
+        ok: bool
+        maybe: float | None = None
+        count: int | None = None
+
+    assert _dataclass_properties(D) == {"n": {"type": "integer"}, "x": {"type": "number"}, "name": {"type": "string"},
+                                        "ok": {"type": "boolean"}, "maybe": {"type": "number"},
+                                        "count": {"type": "integer"}}
+
+
+def test_versions_name_what_shaped_the_numbers() -> None:
+    import platform
+    from importlib.metadata import version
+
+    from spjctl import __version__
+    from spjctl.record.schemas import versions
+
+    v = versions()
+    assert v["spjctl"] == __version__ and v["python"] == platform.python_version() and v["numpy"] == np.__version__
+    for pkg in ("mcap", "pydantic", "pybullet", "opencv-python-headless"):
+        assert v[pkg] == version(pkg), pkg

@@ -15,6 +15,7 @@ import io
 import struct
 import zlib
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
@@ -469,3 +470,75 @@ def test_the_search_after_damage_finds_a_chunk_ending_at_the_end_of_the_file(zst
     assert len(s.messages) == N_MSG - messages_in(zstd, chunks[3])
     assert s.problems == [f"damaged record at byte {idx} (unknown opcode 0xf7): skipped {chunks[2] - idx} bytes to "
                           f"byte {chunks[2]}"]
+
+
+# -- read_log's decoding and recover's rewriting ------------------------------------------------------
+def _file(tmp_path: Path, name: str, fill: Any) -> Path:
+    p = tmp_path / name
+    with open(p, "wb") as f:
+        w = Writer(f, chunk_size=200)
+        w.start(profile="", library="test")
+        fill(w)
+        w.finish()
+    return p
+
+
+def test_messages_whose_channel_was_lost_are_counted(zstd: bytes, tmp_path: Path) -> None:
+    """The first chunk (it defines the channels) does not decompress and the summary's copies of
+    the channel records are damaged: the messages of the other chunks have no channel."""
+    recs = layout(zstd)
+    chunks = [p for p, op, _ in recs if op == CHUNK]
+    bad = _flip(zstd, chunk_fields(zstd, chunks[0])["records"])
+    for p, op, _ in recs:
+        if op == 0x04:  # the summary's channel records
+            bad = _flip(bad, p, 0xF0)
+    p = tmp_path / "orphans.mcap"
+    p.write_bytes(bad)
+    n = N_MSG - messages_in(zstd, chunks[0])
+    data = read_log(p)
+    assert data.messages == {}
+    assert data.problems[-1] == f"{p}: {n} message(s) on channels whose definition was lost"
+    rep = recover(p, tmp_path / "out.mcap")
+    assert (rep.written, rep.dropped_orphans) == (0, n)
+
+
+def test_what_read_log_decodes_and_what_it_counts(tmp_path: Path) -> None:
+    def fill(w: Writer) -> None:
+        a = w.register_channel("/a", "json", 0)
+        b = w.register_channel("/b", "json", 0)
+        cdr = w.register_channel("/cdr", "cdr", 0)
+        for i in range(3):
+            w.add_message(a, 10 * i, b"{not json", 10 * i)  # undecodable
+            w.add_message(cdr, 10 * i + 1, b"\x00\x01", 10 * i + 1)
+            w.add_message(b, 10 * i + 2, b'{"i": %d, "x": 1.5, "unset": ["y"]}' % i, 10 * i + 2)
+            w.add_message(a, 10 * i + 3, b'{"i": %d}' % i, 10 * i + 3)
+
+    p = _file(tmp_path, "mixed.mcap", fill)
+    data = read_log(p)
+    assert data.topic("/b") == [{"i": i, "x": 1.5, "y": None} for i in range(3)]  # "unset": None again
+    assert data.topic("/a") == [{"i": i} for i in range(3)] and data.log_times["/a"] == [3, 13, 23]
+    assert data.log_times["/b"] == [2, 12, 22] and "/cdr" not in data.messages
+    assert data.problems == [f"{p}: undecodable message on /a at {t} ns" for t in (0, 10, 20)]
+    assert data.notes == [f"{p}: 3 message(s) on channels that are not JSON (not decoded)"]
+    assert data.complete and data.expected_messages == 12
+    only_b = read_log(p, {"/b"})  # the other topics are skipped, not decoded nor counted
+    assert set(only_b.messages) == {"/b"} and len(only_b.topic("/b")) == 3
+    assert only_b.problems == [] and only_b.notes == []
+
+
+def test_recover_keeps_a_channel_whose_schema_was_lost_schemaless(tmp_path: Path) -> None:
+    def fill(w: Writer) -> None:
+        sid = w.register_schema("S", "jsonschema", b"{}")
+        typed = w.register_channel("/typed", "json", sid)
+        lost = w.register_channel("/lost", "json", sid + 6)  # its schema record is not in the file
+        for i in range(4):
+            w.add_message(typed, i, b"{}", i)
+            w.add_message(lost, i, b"{}", i)
+
+    src = _file(tmp_path, "lost.mcap", fill)
+    rep = recover(src, tmp_path / "out.mcap")
+    assert rep.written == 8 and rep.dropped_orphans == 0
+    with open(tmp_path / "out.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    chans = {c.topic: c for c in summary.channels.values()}
+    assert chans["/lost"].schema_id == 0 and summary.schemas[chans["/typed"].schema_id].name == "S"

@@ -199,7 +199,7 @@ def recover(src: str | Path, dst: str | Path) -> RecoverReport:
     with f:
         w = Writer(f, compression=CompressionType.ZSTD, enable_data_crcs=True)
         w.start(profile="", library=f"spjctl {__version__} (recovered)")
-        schema_ids: dict[int, int] = {0: 0}
+        schema_ids: dict[int, int] = {}  # (0, no schema, and a schema lost: 0)
         for sid, sch in sorted(sc.schemas.items()):
             schema_ids[sid] = w.register_schema(name=sch.name, encoding=sch.encoding, data=sch.data)
         channel_ids: dict[int, int] = {}
@@ -223,5 +223,5 @@ def recover(src: str | Path, dst: str | Path) -> RecoverReport:
         w.finish()
     with open(dst, "rb") as f:
         summary = make_reader(f).get_summary()
-    written = summary.statistics.message_count if summary is not None and summary.statistics else 0
+    written = summary.statistics.message_count  # type: ignore[union-attr]  # finish() above wrote both
     return RecoverReport(data, written, orphans, len(sc.attachments), len(sc.unverified))

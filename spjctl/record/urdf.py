@@ -99,35 +99,11 @@ def parse_urdf(text: str) -> tuple[str, list[UrdfJoint]]:
     return roots[0], joints
 
 
-def _qmul(a: Quat, b: Quat) -> Quat:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    )
-
-
-def joint_transforms(joints: list[UrdfJoint], q: np.ndarray) -> list[tuple[str, str, tuple[float, float, float], Quat]]:
-    """(parent, child, translation, rotation quaternion) of every joint at q: the pose of
-    the child link in its parent's frame (a movable joint turns after its origin, so its
-    translation is the origin's)."""
-    out = []
-    for j in joints:
-        quat = j.quat
-        if j.index >= 0:
-            h = 0.5 * float(q[j.index])
-            s = math.sin(h)
-            quat = _qmul(quat, (j.axis[0] * s, j.axis[1] * s, j.axis[2] * s, math.cos(h)))
-        out.append((j.parent, j.child, j.xyz, quat))
-    return out
-
-
 class LinkTransforms:
-    """:func:`joint_transforms` as FrameTransform dicts, fast enough for every iteration in
-    the writer process: the constant parts (frame names, translations, fixed joints'
+    """The pose of each joint's child link in its parent's frame at q, as FrameTransform dicts:
+    ``origin . R(axis, q_j)`` for a movable joint (it turns after its origin, so its translation
+    is the origin's), ``origin`` for a fixed one. Fast enough for every iteration in the writer
+    process: the constant parts (frame names, translations, fixed joints'
     rotations) are built once and shared; per call, one quaternion product per movable joint
     (plain floats: for 6-7 joints, NumPy's per-call overhead costs more than the arithmetic)
     and one dict per transform."""
