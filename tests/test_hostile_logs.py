@@ -412,6 +412,7 @@ KINDS = {0x06: "chunk", 0x0C: "metadata", 0x07: "message index", 0x08: "chunk in
 @pytest.mark.parametrize("op", list(KINDS), ids=list(KINDS.values()))
 def test_one_flipped_byte_in_every_record_kind(log180: Path, tmp_path: Path, op: int, where: str) -> None:
     raw = log180.read_bytes()
+    lost_obs = 0  # observations in a chunk that cannot be decoded at all
     recs = records(raw)[op]
     pos, ln = recs[len(recs) // 2]
     if where == "body" and ln == 0:
@@ -432,8 +433,16 @@ def test_one_flipped_byte_in_every_record_kind(log180: Path, tmp_path: Path, op:
 
         inner, _ = _chunk_records(_chunk_at(raw, pos + 9)[0])  # the intact chunk
         n_chunk = sum(isinstance(r, Message) for r in inner)
-        assert n_chunk > 0 and total - n_chunk <= rep.written <= total
-        assert any(f"damaged chunk at byte {pos}" in p for p in data.problems)
+        (line,) = [p for p in data.problems if f"damaged chunk at byte {pos}" in p]
+        # A flip that still decompresses fails the CRC: recover keeps the chunk's messages up to the
+        # damage (unverified; all of them unless a record length was hit); one in the compressed
+        # stream's structure makes it undecodable: its messages, and only they, are lost.
+        assert n_chunk > 0 and rep.written == total - n_chunk + rep.unverified, line
+        assert rep.unverified == 0 if "CRC mismatch" not in line else 0 < rep.unverified <= n_chunk
+        with open(log180, "rb") as f:
+            topics = {c.id: c.topic for c in make_reader(f).get_summary().channels.values()}
+        msgs = [r for r in inner if isinstance(r, Message)]
+        lost_obs = sum(topics[r.channel_id] == T_OBS for r in msgs[rep.unverified :])
     else:
         assert rep.written == total  # nothing lost: as many as the intact file holds
     rc, _, err = invoke("replay", str(bad))
@@ -441,7 +450,7 @@ def test_one_flipped_byte_in_every_record_kind(log180: Path, tmp_path: Path, op:
     again = read_log(tmp_path / "rec.mcap")
     undecodable = sum(f"undecodable message on {T_OBS}" in p for p in again.problems)
     n_obs = len(read_log(log180).topic(T_OBS))
-    assert again.complete and len(again.topic(T_OBS)) + undecodable == n_obs  # a damaged message is named
+    assert again.complete and len(again.topic(T_OBS)) + undecodable == n_obs - lost_obs  # a damaged message is named
 
 
 def test_a_foreign_mcap_file(tmp_path: Path) -> None:
