@@ -150,44 +150,67 @@ def solve_pnp(
         return None  # no solver takes these (OpenCV would refuse them)
     if img.ndim != 2 or img.shape[1] != 2 or obj.ndim != 2 or obj.shape[1] != 3:
         obj, img = obj.reshape(-1, 3), img.reshape(-1, 2)  # (k, 1, 2) and such: the same points
-    uvl = img.tolist()
-    # NaN/Inf corners make OpenCV assert, not fail: one scalar test on floats (a sum is finite
-    # iff every term is) instead of array reductions (~10 us on the hot path).
-    if not math.isfinite(sum(u + v for u, v in uvl)):
-        return None
-    order = PNP_ORDER[method]
-    if method == "ippe_square":
-        if not is_square_target(obj):
-            raise ValueError("solve_pnp: ippe_square needs the 4 points of spjctl.target.square_points")
-        obj_sq, img_sq = obj[SQUARE_ORDER], img[SQUARE_ORDER]
-    plain = dist is None or not np.any(np.asarray(dist))
-    pts = obj.tolist() if plain else None
-    Kl = np.asarray(K, dtype=np.float64).tolist() if plain else None
-    for flag in order:
-        try:
-            if flag == cv2.SOLVEPNP_IPPE_SQUARE:
-                ok, rvec, tvec = cv2.solvePnP(obj_sq, img_sq, K, dist, flags=flag)
+    return PoseSolver(obj, K, dist, method, max_reproj_px)(img)
+
+
+class PoseSolver:
+    """:func:`solve_pnp` for one target and camera: what does not change from frame to frame
+    (the model points as floats and in IPPE_SQUARE's order, K, the solver order) prepared once."""
+
+    def __init__(
+        self,
+        points_o: Array,
+        K: Array,
+        dist: Array | None = None,
+        method: Literal["ippe", "sqpnp", "ippe_square"] = "ippe",
+        max_reproj_px: float = PNP_MAX_REPROJ_PX,
+    ) -> None:
+        self.obj = np.ascontiguousarray(points_o, dtype=np.float64)
+        self.K = np.ascontiguousarray(K, dtype=np.float64)
+        self.dist = dist
+        self.order = PNP_ORDER[method]
+        self.max_reproj_px = max_reproj_px
+        if method == "ippe_square":
+            if not is_square_target(self.obj):
+                raise ValueError("solve_pnp: ippe_square needs the 4 points of spjctl.target.square_points")
+            self.obj_sq = np.ascontiguousarray(self.obj[SQUARE_ORDER])
+        self.plain = dist is None or not np.any(np.asarray(dist))
+        self.pts = self.obj.tolist()
+        self.Kl = self.K.tolist()
+
+    def __call__(self, img: Array) -> Array | None:
+        """cMo from the (k, 2) float64 image points, None if no solver explains them."""
+        uvl = img.tolist()
+        # NaN/Inf corners make OpenCV assert, not fail: one scalar test on floats (a sum is finite
+        # iff every term is) instead of array reductions (~10 us on the hot path).
+        if not math.isfinite(sum(u + v for u, v in uvl)):
+            return None
+        K, dist = self.K, self.dist
+        for flag in self.order:
+            try:
+                if flag == cv2.SOLVEPNP_IPPE_SQUARE:
+                    ok, rvec, tvec = cv2.solvePnP(self.obj_sq, img[SQUARE_ORDER], K, dist, flags=flag)
+                else:
+                    ok, rvec, tvec = cv2.solvePnP(self.obj, img, K, dist, flags=flag)
+            except cv2.error:  # degenerate points (all equal, collinear): this solver cannot
+                continue
+            if not ok:
+                continue
+            (a,), (b,), (c,) = rvec.tolist()
+            t = [v for (v,) in tvec.tolist()]
+            if not math.isfinite(a + b + c + t[0] + t[1] + t[2]):
+                continue
+            R, _ = cv2.Rodrigues(rvec)
+            r = R.tolist()
+            # = homogeneous(R, t) (the same numbers, one array instead of eye + two slice copies)
+            cMo = np.array([[*r[0], t[0]], [*r[1], t[1]], [*r[2], t[2]], _LAST_ROW])
+            if self.plain:
+                err = _reprojection_px([*r[0], *r[1], *r[2]], t, self.pts, uvl, self.Kl)
             else:
-                ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flag)
-        except cv2.error:  # degenerate points (all equal, collinear): this solver cannot
-            continue
-        if not ok:
-            continue
-        (a,), (b,), (c,) = rvec.tolist()
-        t = [v for (v,) in tvec.tolist()]
-        if not math.isfinite(a + b + c + t[0] + t[1] + t[2]):
-            continue
-        R, _ = cv2.Rodrigues(rvec)
-        r = R.tolist()
-        # = homogeneous(R, t) (the same numbers, one array instead of eye + two slice copies)
-        cMo = np.array([[*r[0], t[0]], [*r[1], t[1]], [*r[2], t[2]], _LAST_ROW])
-        if plain:
-            err = _reprojection_px([*r[0], *r[1], *r[2]], t, pts, uvl, Kl)  # type: ignore[arg-type]
-        else:
-            err = reprojection_error(obj, img, K, cMo, dist)
-        if err <= max_reproj_px:
-            return cMo
-    return None
+                err = reprojection_error(self.obj, img, K, cMo, dist)
+            if err <= self.max_reproj_px:
+                return cMo
+        return None
 
 
 class AnalyticCamera:
@@ -219,6 +242,11 @@ class AnalyticCamera:
         self.K = intrinsics.K
         # The target square: IPPE_SQUARE first (as exact, half the time of IPPE; solve_pnp).
         self.pnp_method: Literal["ippe", "ippe_square"] = "ippe_square" if is_square_target(points_o) else "ippe"
+        self._pose = PoseSolver(points_o, self.K, None, self.pnp_method, self.max_reproj_px)
+        self._pose_believed = (
+            PoseSolver(points_o, self.believed.K, None, self.pnp_method, self.max_reproj_px)
+            if self.believed is not None else None
+        )
         self._scale = np.array([intrinsics.px, intrinsics.py])
         self._offset = np.array([intrinsics.u0, intrinsics.v0])
 
@@ -244,9 +272,10 @@ class AnalyticCamera:
             s = self.believed.to_normalized(uv)
             if self.enforce_fov and not self.uv_in_image(uv):
                 return CameraReading(s, Z, None, False, "out_of_fov")
-            cMo = cMo_true
-            if self.pose_source != "truth":
-                cMo = solve_pnp(self.points_o, uv, self.believed.K, None, self.pnp_method, self.max_reproj_px)
+            if self.pose_source == "truth":
+                cMo = cMo_true.copy()  # the caller keeps cMo_true as the ground truth: not shared
+            else:
+                cMo = self._pose_believed(uv)  # type: ignore[misc]
             if cMo is None:
                 return CameraReading(s, Z, None, False, "pose_failed")
             return CameraReading(s, Z, cMo)
@@ -260,8 +289,7 @@ class AnalyticCamera:
         if self.pose_source == "truth":
             cMo = cMo_true.copy()  # the caller keeps cMo_true as the ground truth: not shared
         else:
-            uv = s * self._scale + self._offset
-            cMo = solve_pnp(self.points_o, uv, self.K, None, self.pnp_method, self.max_reproj_px)
+            cMo = self._pose(s * self._scale + self._offset)
             if cMo is None:
                 return CameraReading(s, Z, None, False, "pose_failed")
         # Depths are the true ones, as in ViSP's simulated features; the pose

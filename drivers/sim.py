@@ -193,7 +193,7 @@ class SimDriver:
         self.q = q0
         self._scene_q: Array | None = None  # q the PyBullet arm was last set to
         self._eJe: Array | None = None  # eJe at _eJe_q, computed with the pose in read()
-        self._eJe_q: Array | None = None
+        self._eJe_q: list[float] | None = None
         self.t = 0.0
         self.fMo = self.fMc(self.q) @ self.target.cMo0
         self.sync_scene()
@@ -241,7 +241,7 @@ class SimDriver:
         # eJe(obs.q) next, which is then a look-up (driver.read and driver.eJe were 66 + 40 us).
         q = self.q
         fMe, self._eJe = self.chain.fMe_eJe(q)
-        self._eJe_q = q
+        self._eJe_q = q.tolist()  # the key of the cached eJe: eJe(obs.q) is a look-up
         fMc = fMe @ self.eMc
         cMo_true = inv_h(fMc) @ self.fMo
         if self._analytic:  # the analytic camera projects from cMo_true: computed once, here
@@ -266,7 +266,10 @@ class SimDriver:
         )
 
     def eJe(self, q: Array) -> Array:
-        if self._eJe is not None and (q is self._eJe_q or np.array_equal(q, self._eJe_q)):
+        """eJe(q): the one read() computed with the pose when q is the q it read (compared by
+        value, so a q changed in place is not mistaken for it), else computed for q."""
+        key = q.tolist() if type(q) is np.ndarray else None
+        if self._eJe is not None and key == self._eJe_q:  # float lists compare like array_equal
             return self._eJe.copy()
         return self.chain.eJe(q)
 

@@ -253,7 +253,7 @@ def saturate(qdot: Array, qdot_max: Array) -> Array:
     # max |q_dot_i| / qdot_max_i on Python floats (cheaper than three ufuncs on 6 numbers); the
     # division, where it happens, is NumPy's (the same IEEE quotient per entry as before).
     ml = qdot_max.tolist() if type(qdot_max) is np.ndarray and qdot_max.ndim == 1 else None
-    if type(qdot) is np.ndarray and ml is not None and qdot.shape == qdot_max.shape and all(m > 0.0 for m in ml):
+    if type(qdot) is np.ndarray and ml is not None and qdot.shape == qdot_max.shape and min(ml) > 0.0:
         ratios = [abs(a) / m for a, m in zip(qdot.tolist(), ml, strict=True)]
         ratio = max(ratios)
         if math.isnan(sum(ratios)):  # np.max propagates NaN: passes through unchanged

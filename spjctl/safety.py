@@ -163,6 +163,7 @@ class Supervisor:
         self._t_prev = 0.0
         # The per-iteration checks run on Python floats: the limits and commands as lists too.
         self._vf_l: list[float] = self.v_feedback.tolist()
+        self._fvf_l: list[float] = [self.feedback_factor * v for v in self._vf_l]
         self._vmax_l: list[float] | None = (
             self.vmax.tolist() if self.vmax is not None and bool(np.all(self.vmax > 0.0)) else None
         )
@@ -220,10 +221,18 @@ class Supervisor:
             span = t - self._t_prev if math.isfinite(t) and math.isfinite(self._t_prev) else math.nan
             span = max(span, self.dt) if math.isfinite(span) else self.dt
             f, tol = self.feedback_factor, self.feedback_tol
-            # |q - q_prev| > factor x max(v_limit, |command now|, |command before|) x span + tol
-            for a, b, v, c, d in zip(ql, qp, self._vf_l, self._prev_l, self._v_prev_l, strict=True):
-                if abs(a - b) > f * max(v, max(abs(c), abs(d))) * span + tol:
-                    self._feedback_fault(q, obs)
+            # |q - q_prev| > factor x max(v_limit, |command now|, |command before|) x span + tol.
+            # First against factor x v_limit alone ((f v) span: the same roundings as f max(...) span
+            # when v is the max), a lower bound of each joint's allowance: almost always enough.
+            for a, b, fv in zip(ql, qp, self._fvf_l, strict=True):
+                if abs(a - b) > fv * span + tol:
+                    break
+            else:
+                fv = None
+            if fv is not None:
+                for a, b, v, c, d in zip(ql, qp, self._vf_l, self._prev_l, self._v_prev_l, strict=True):
+                    if abs(a - b) > f * max(v, max(abs(c), abs(d))) * span + tol:
+                        self._feedback_fault(q, obs)
         self._q_prev, self._ql_prev, self._t_prev = q, ql, t
         self._v_prev_l = self._prev_l  # lists are never changed in place: no copy needed
         if obs.valid and obs.s is not None:
@@ -339,7 +348,8 @@ class Supervisor:
                     tripped = self._trip is not None
                     raced = self._stop_raced
                     if not tripped:
-                        self._moving = any(v != 0.0 for v in qdot.ravel().tolist())  # = np.any(qdot != 0)
+                        ql = qdot.ravel().tolist()
+                        self._moving = any(ql)  # = np.any(qdot != 0) (0.0 and -0.0 are falsy, NaN truthy)
                         self._last_send = self._now()
         if tripped:
             if raced:
@@ -347,7 +357,7 @@ class Supervisor:
                 # meanwhile: the command may have landed after that stop. Stop again.
                 self._send_stop("loop (a command was in flight during the watchdog stop)", force=True)
             raise SafetyStop(*self._trip)  # type: ignore[misc]
-        self.prev, self._prev_l = qdot, qdot.tolist()
+        self.prev, self._prev_l = qdot, ql
         self.commands_sent += 1
 
     # -- the end -----------------------------------------------------------------

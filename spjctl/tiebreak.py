@@ -91,13 +91,20 @@ def rotation_vector(R: Array) -> Array:
 def ik(model: ArmKinematics, q0: Array, fMe_goal: Array, iterations: int = 200, tol: float = 1e-9) -> Array | None:
     """Joint vector near ``q0`` with fMe(q) = fMe_goal (damped least squares), None if it does not converge."""
     q = np.array(q0, dtype=np.float64)
+    # fMe and eJe from one pass over the joints when the model has it (spjctl.kinematics chains:
+    # the IK runs at the first tie of an episode, ~0.3 ms of its first step).
+    fused = getattr(model, "fMe_eJe", None)
     for _ in range(iterations):
-        M = model.fMe(q)
+        if fused is not None:
+            M, J = fused(q)
+        else:
+            M = model.fMe(q)
         dM = inv_h(M) @ fMe_goal  # goal in the end-effector frame
         err = np.concatenate([dM[:3, 3], rotation_vector(dM[:3, :3])])
         if float(np.linalg.norm(err)) < tol:
             return q
-        J = model.eJe(q)
+        if fused is None:
+            J = model.eJe(q)
         lam2 = 1e-6
         dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), err)
         step = float(np.max(np.abs(dq)))
