@@ -389,12 +389,15 @@ path = os.path.join(tmp, "loop.mcap")
 
 class Hash(NullSink):
     def __init__(self):
-        self.h = hashlib.sha256()
+        self.h = hashlib.sha256()  # everything
+        self.c = hashlib.sha256()  # what the arm did: joints and commands
 
     def iteration(self, rec):
         for a in (rec.obs.q, rec.obs.s, rec.obs.Z, rec.obs.cMo, rec.eJe, rec.applied):
             if a is not None:
                 self.h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        for a in (rec.obs.q, rec.applied):
+            self.c.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
 
 
 def episode(kind):
@@ -418,6 +421,7 @@ def episode(kind):
     out = {"s_per_it": (t1 - t0) / n, "iterations": n, "reason": res.reason}
     if kind == "fp":
         out["fingerprint"] = sink.h.hexdigest()
+        out["fingerprint_commands"] = sink.c.hexdigest()
     return out
 
 
@@ -575,6 +579,9 @@ def paired_loop(rev: str, repeat: int) -> dict[str, Any]:
     out["fingerprint"] = fps["after"]["fingerprint"]
     out["fingerprint_before"] = fps["before"]["fingerprint"]
     out["same_numbers"] = fps["after"]["fingerprint"] == fps["before"]["fingerprint"]
+    # Older workers hashed everything only: their joints/commands hash is unknown (None).
+    a_c, b_c = fps["after"].get("fingerprint_commands"), fps["before"].get("fingerprint_commands")
+    out["same_commands"] = None if a_c is None or b_c is None else a_c == b_c
     return out
 
 
@@ -1119,9 +1126,12 @@ def render(result: dict[str, Any]) -> list[Any]:
             t.add_row(f"loop iteration, analytic camera, {what} (180° run / iterations)", value,
                       f"≤ {goal:g} µs {_mark(now <= goal)}")
         if "same_numbers" in lp:
-            same = "[green]bit-identical[/]" if lp["same_numbers"] else "[yellow]differ[/]"
-            t.add_row(f"  q, s, Z, cMo, eJe, q̇ of every iteration vs {lp['against']}",
-                      f"{same} ({lp['iterations_per_episode']} vs {lp['iterations_per_episode_before']} it)", "")
+            def word(same: bool | None) -> str:
+                return "-" if same is None else "[green]bit-identical[/]" if same else "[yellow]differ[/]"
+
+            its = f"({lp['iterations_per_episode']} vs {lp['iterations_per_episode_before']} it)"
+            t.add_row(f"  q and q̇ of every iteration vs {lp['against']}", f"{word(lp.get('same_commands'))} {its}", "")
+            t.add_row(f"  q, s, Z, cMo, eJe, q̇ of every iteration vs {lp['against']}", word(lp["same_numbers"]), "")
     if "rendered" in result:
         rd = result["rendered"]
         if "skipped" in rd:

@@ -36,6 +36,7 @@ def test_paired_loop_against_head() -> None:
     assert re.fullmatch("[0-9a-f]{64}", out["fingerprint"]) and re.fullmatch("[0-9a-f]{64}", out["fingerprint_before"])
     assert re.fullmatch("[0-9a-f]{40}", out["against_commit"])
     assert out["same_numbers"] == (out["fingerprint"] == out["fingerprint_before"])
+    assert out["same_commands"] in (True, False)
 
 
 def test_worker_runs_its_own_tree_and_the_fingerprint_sees_a_change(tmp_path: Path) -> None:
