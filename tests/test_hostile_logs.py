@@ -286,9 +286,15 @@ def test_a_read_only_disk(tmp_path: Path) -> None:
 
 
 # == kills ======================================================================================
+#: In real time a loaded machine (load 7 on 2 cores) deschedules the loop past the default deadline
+#: (2 x dt = 80 ms) and the safety stop ends the run ("deadline") before the kill; the kill tests
+#: are about the kill: their deadline is 1000 x dt (40 s).
+NO_DEADLINE = ["loop.realtime=true", "loop.deadline_factor=1000"]
+
+
 def _start(tmp_path: Path, realtime: bool) -> tuple[subprocess.Popen[str], Path, Path]:
     progress, log = tmp_path / "progress.txt", tmp_path / "k.mcap"
-    sets = [*LONG_FAST, "record.flush_period_s=1.0"] + (["loop.realtime=true"] if realtime else [])
+    sets = [*LONG_FAST, "record.flush_period_s=1.0"] + (NO_DEADLINE if realtime else [])
     proc = subprocess.Popen([sys.executable, str(KILL_CHILD), str(progress), str(log), *sets], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return proc, progress, log
@@ -304,12 +310,18 @@ def _wait_iterations(proc: subprocess.Popen[str], progress: Path, k: int, timeou
     raise AssertionError("the run did not start")
 
 
-def kill_and_measure(tmp_path: Path, realtime: bool, wait_s: float, sig: int = signal.SIGKILL) -> dict[str, Any]:
-    """Kill the loop's process ``wait_s`` after its first iteration; what the log lost."""
+def kill_and_measure(tmp_path: Path, realtime: bool, wait_s: float, sig: int = signal.SIGKILL,
+                     stall_s: float = 0.0) -> dict[str, Any]:
+    """Kill the loop's process ``wait_s`` after its first iteration (after ``stall_s`` of it
+    descheduled by SIGSTOP/SIGCONT, as a loaded machine does); what the log lost."""
     proc, progress, log = _start(tmp_path, realtime)
     try:
         _wait_iterations(proc, progress, 1)
         time.sleep(wait_s)
+        if stall_s:
+            os.kill(proc.pid, signal.SIGSTOP)
+            time.sleep(stall_s)
+            os.kill(proc.pid, signal.SIGCONT)
         t_kill = time.monotonic()
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
@@ -354,7 +366,7 @@ def test_kill_9_of_the_loop_loses_at_most_a_second(tmp_path: Path, realtime: boo
 @pytest.mark.parametrize("realtime", [False, True], ids=["fast", "realtime"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_sigint_and_sigterm_finalize_with_one_stop(tmp_path: Path, realtime: bool, sig: int) -> None:
-    r = kill_and_measure(tmp_path, realtime, 0.8, sig)
+    r = kill_and_measure(tmp_path, realtime, 0.8, sig, stall_s=0.3)  # the stall that failed it under load
     assert r["returncode"] == 130 and "Traceback" not in r["stderr"], r["stderr"]
     data = r["data"]
     assert data.complete and not data.problems

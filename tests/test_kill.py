@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from spjctl.record import T_CMD, T_EVENT, T_OBS, read_log, recover
+from spjctl.record import T_CMD, T_EVENT, T_OBS, LogError, read_log, recover
 
 
 def start_realtime_run(log: Path, *more: str) -> tuple[subprocess.Popen[str], float]:
@@ -32,11 +32,42 @@ def start_realtime_run(log: Path, *more: str) -> tuple[subprocess.Popen[str], fl
     return p, time.monotonic()
 
 
+#: A loaded machine (load 7 on 2 cores) deschedules the loop for longer than the default deadline
+#: (2 x dt = 80 ms): the safety stop then ends the run ("deadline") before the signal comes. The
+#: signal tests are about the signal: their deadline is 1000 x dt (40 s).
+NO_DEADLINE = ("--set", "loop.deadline_factor=1000")
+#: ...and a run that only the signal ends (a 180 deg run converges in ~7 s of real time).
+UNTIL_KILLED = ("--set", "loop.threshold=1e-300", "--set", "loop.max_iterations=200000")
+
+
+def wait_for_observations(p: subprocess.Popen[str], log: Path, n: int, timeout: float = 120.0) -> None:
+    """Until the log being written holds n observations (it is flushed at least once a second):
+    a condition, not a fixed sleep, however slowly a loaded machine starts the run."""
+    deadline = time.monotonic() + timeout
+    while True:
+        assert p.poll() is None, p.communicate()
+        try:
+            if len(read_log(log, {T_OBS}).topic(T_OBS)) >= n:
+                return
+        except LogError:  # nothing readable flushed yet
+            pass
+        assert time.monotonic() < deadline, f"fewer than {n} iterations logged in {timeout:g} s"
+        time.sleep(0.1)
+
+
+def stall(p: subprocess.Popen[str], seconds: float) -> None:
+    """Deschedule the run for a while, as a loaded machine does (SIGSTOP ... SIGCONT)."""
+    os.kill(p.pid, signal.SIGSTOP)
+    time.sleep(seconds)
+    os.kill(p.pid, signal.SIGCONT)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_sigint_and_sigterm_leave_a_finalized_log(tmp_path: Path, sig: signal.Signals) -> None:
     log = tmp_path / "run.mcap"
-    p, _ = start_realtime_run(log)
-    time.sleep(1.5)
+    p, _ = start_realtime_run(log, *NO_DEADLINE, *UNTIL_KILLED)
+    wait_for_observations(p, log, 11)
+    stall(p, 0.3)  # what failed under load: a stall past 2 x dt ended the run before the signal
     p.send_signal(sig)
     _, err = p.communicate(timeout=30)
     assert p.returncode == 130, err
