@@ -542,3 +542,160 @@ def test_recover_keeps_a_channel_whose_schema_was_lost_schemaless(tmp_path: Path
         summary = make_reader(f).get_summary()
     chans = {c.topic: c for c in summary.channels.values()}
     assert chans["/lost"].schema_id == 0 and summary.schemas[chans["/typed"].schema_id].name == "S"
+
+
+# -- more damage, one record at a time -----------------------------------------------------------------
+def _records_of(raw: bytes, *ops: int) -> list[tuple[int, bytes]]:
+    """(offset, bytes) of the top-level records of these opcodes, in file order."""
+    return [(p, raw[p : p + 9 + ln]) for p, op, ln in layout(raw) if op in ops]
+
+
+def test_a_compression_name_that_is_not_text_is_implausible() -> None:
+    rec = _chunk_record(_inner(build(CompressionType.NONE)), start=7, end=9)
+    body = rec[9:]
+    body = body[:28] + struct.pack("<I", 2) + b"\xff\xfe" + body[32:]
+    raw = HEADER + bytes([CHUNK]) + struct.pack("<Q", len(body)) + body
+    records = 25 + 9 + 28 + 4 + 2 + 8
+    assert scan_bytes(raw).problems == [f"damaged record at byte 25 (implausible chunk compression field): skipped "
+                                        f"{records - 25} bytes to byte {records}"]
+
+
+@pytest.mark.parametrize("case", ["index_first", "after_metadata", "after_salvaged_metadata"])
+def test_a_message_index_that_does_not_follow_a_damaged_chunk_counts_nothing(zstd: bytes, case: str) -> None:
+    """Message indexes count a damaged chunk's messages only right after it."""
+    ((_, meta),) = _records_of(zstd, METADATA)
+    (c1_at, chunk1), *_ = _records_of(zstd, CHUNK)
+    (_, index1), *_ = _records_of(zstd, MSG_INDEX)
+    bad_chunk = _flip(chunk1, chunk_fields(zstd, c1_at)["records"] - c1_at)  # the zstd magic
+    if case == "after_salvaged_metadata":
+        meta = meta[:1] + struct.pack("<Q", 3) + meta[9:]
+    head = zstd[: 8 + 9 + struct.unpack_from("<Q", zstd, 9)[0]]  # the magic and the header record
+    if case == "index_first":  # right after the magic, before any record
+        head = head[:8]
+    raw = head + (index1 if case == "index_first" else bad_chunk + meta + index1)
+    s = scan_bytes(raw)
+    if case == "index_first":
+        assert s.problems == [] and s.messages == []
+        return
+    assert len(s.metadata) == 1 and s.chunks_bad == 1
+    assert s.problems[0].startswith(f"damaged chunk at byte {len(head)} (log time ")
+    assert s.problems[0].endswith("): dropped its messages")  # the index came after another record
+
+
+def test_a_salvaged_record_can_be_the_last_before_the_trailing_magic() -> None:
+    meta = bytes([METADATA]) + struct.pack("<Q", 3)  # the length is damaged; the fields are whole:
+    meta += struct.pack("<I", 4) + b"name" + struct.pack("<I", 0)  # name "name", no entries
+    s = scan_bytes(HEADER + meta + b"\x89MCAP0\r\n")
+    assert [m.name for m in s.metadata] == ["name"]
+    assert s.problems == [
+        "Metadata record at byte 25: its record length is damaged (Metadata does not parse (error)); read by its "
+        "fields",
+        # no footer before the magic: the file was not finished
+        "file ends inside a record at byte 46 (the file ends inside a record header): the last 8 byte(s) are "
+        "unreadable (truncated, or damaged to the end)",
+    ]
+
+
+def test_the_search_skips_a_chunk_whose_length_runs_past_the_end(zstd: bytes) -> None:
+    """After damage, a chunk is taken only if its record length fits in the file, even when its own
+    fields would make a whole chunk (the walk names such a chunk; the search must not settle on it)."""
+    recs = layout(zstd)
+    chunks = [p for p, op, _ in recs if op == CHUNK]
+    i = [r[0] for r in recs].index(chunks[0])
+    idx = recs[i + 1][0]
+    b = bytearray(_flip(zstd, idx, 0xF0))
+    struct.pack_into("<Q", b, chunks[1] + 1, len(zstd) - chunks[1] - 9 + 5)  # 5 bytes past the end
+    s = scan_bytes(bytes(b))
+    assert s.problems[0] == (f"damaged record at byte {idx} (unknown opcode 0xf7): skipped {chunks[2] - idx} bytes "
+                             f"to byte {chunks[2]}")
+    assert len(s.messages) == N_MSG  # chunk 2 comes back through the summary's index
+
+
+def test_the_search_goes_on_past_a_candidate_that_does_not_parse(zstd: bytes) -> None:
+    recs = layout(zstd)
+    att = next(p for p, op, _ in recs if op == ATTACHMENT)
+    c4 = next(p for p, op, _ in recs if op == CHUNK and p > att)
+    end = next(p for p, op, _ in recs if op == DATA_END)
+    bad = _flip(_flip(zstd, att, 0xF0), c4, 0x0A)  # attachment: unknown opcode; chunk 4: a "metadata" now
+    s = scan_bytes(bad)
+    assert s.problems[0] == (f"damaged record at byte {att} (unknown opcode 0xf9): skipped {end - att} bytes to "
+                             f"byte {end}")
+    assert s.complete and len(s.messages) == N_MSG - messages_in(zstd, c4)
+
+
+def test_a_byte_inserted_before_a_record(zstd: bytes) -> None:
+    head = 8 + 9 + struct.unpack_from("<Q", zstd, 9)[0]
+    s = scan_bytes(zstd[:head] + b"\x00" + zstd[head:])
+    assert s.problems[0] == (f"damaged record at byte {head} (unknown opcode 0x00): skipped 1 bytes to byte "
+                             f"{head + 1}")
+    assert [m.name for m in s.metadata] == ["m"] and len(s.messages) == N_MSG
+
+
+def test_two_damaged_chunks_are_both_counted(zstd: bytes) -> None:
+    chunks = [p for p, op, _ in layout(zstd) if op == CHUNK]
+    bad = zstd
+    for p in chunks[:2]:
+        bad = _flip(bad, chunk_fields(zstd, p)["records"])
+    assert scan_bytes(bad).chunks_bad == 2
+    bad = _flip(_flip(zstd, chunks[1], 0xF0), chunks[2], 0xF0)  # two opcodes: the summary names both
+    s = scan_bytes(bad)
+    assert s.chunks_bad == 2 and sum("listed in the summary is unreadable" in p for p in s.problems) == 2
+    raw = build(CompressionType.NONE)
+    chunks = [p for p, op, _ in layout(raw) if op == CHUNK]
+    for p in chunks[:2]:
+        f = chunk_fields(raw, p)
+        raw = _flip(raw, f["records"] + raw[f["records"] : f["records"] + f["rlen"]].index(b'{"i":') + 2, 0x01)
+    s = scan_bytes(raw)
+    assert s.chunks_bad == 2 and len(s.unverified) == messages_in(raw, chunks[0]) + messages_in(raw, chunks[1])
+
+
+def test_the_summary_index_goes_on_after_an_unreadable_chunk() -> None:
+    raw = build(CompressionType.NONE)
+    recs = layout(raw)
+    chunks = [p for p, op, _ in recs if op == CHUNK]
+    f3 = chunk_fields(raw, chunks[2])
+    at = f3["records"] + raw[f3["records"] : f3["records"] + f3["rlen"]].index(b'{"i":') + 2
+    bad = _flip(_flip(raw, chunks[1], 0xF0), at, 0x01)  # chunk 2 unreadable, chunk 3 fails its CRC
+    s = scan_bytes(bad)
+    assert len(s.unverified) == messages_in(raw, chunks[2])  # the walk's search skipped chunk 3; the index read it
+    assert f"chunk at byte {chunks[1]} listed in the summary is unreadable (unknown opcode 0xf6): dropped" in s.problems
+
+
+def _with_footer(raw: bytes, summary_start: int) -> bytes:
+    b = bytearray(raw)
+    struct.pack_into("<Q", b, len(raw) - 8 - 20, summary_start)  # footer body: summary start, offsets start, CRC
+    return bytes(b)
+
+
+def test_a_damaged_summary_start(zstd: bytes) -> None:
+    foot = len(zstd) - 8 - 29
+    s = scan_bytes(_with_footer(zstd, 1 << 40))  # outside the file: no summary to use, nothing to say
+    assert s.problems == [] and s.statistics is None and len(s.messages) == N_MSG
+    for start in (8, foot):  # inside the file but not where the summary is: its CRC says so
+        s = scan_bytes(_with_footer(zstd, start))
+        assert s.problems == ["the summary section fails its CRC: not used"] and s.statistics is None, start
+
+
+def test_a_record_where_the_footer_should_be_is_not_a_footer() -> None:
+    name = "twelve_chars"  # a 20-byte metadata body, a footer's size
+    meta = bytes([METADATA]) + struct.pack("<Q", 20) + struct.pack("<I", 12) + name.encode() + struct.pack("<I", 0)
+    s = scan_bytes(HEADER + meta + b"\x89MCAP0\r\n")
+    assert [m.name for m in s.metadata] == [name] and not s.complete and s.statistics is None
+
+
+def test_the_search_never_goes_back_before_the_damaged_record() -> None:
+    """The record before the damage ends in the bytes of a data-end record (its last byte 0x0f,
+    then what follows reads as a length of 4 and a CRC): the search starts after the damaged
+    record's first byte, so no record overlapping the one already read is taken."""
+
+    def s32(b: bytes) -> bytes:
+        return struct.pack("<I", len(b)) + b
+
+    body = s32(b"m") + s32(s32(b"k") + s32(b"v\x0f"))
+    meta = bytes([METADATA]) + struct.pack("<Q", len(body)) + body
+    raw = HEADER + meta + struct.pack("<Q", 4) + struct.pack("<I", 0)
+    pos = len(HEADER) + len(meta)
+    s = scan_bytes(raw)
+    assert [dict(m.metadata) for m in s.metadata] == [{"k": "v\x0f"}]
+    assert s.problems == [f"file ends inside a record at byte {pos} (Channel does not parse (EndOfFile)): the last 12 "
+                          "byte(s) are unreadable (truncated, or damaged to the end)"]
