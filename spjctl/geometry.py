@@ -44,10 +44,14 @@ def translation(x: float, y: float, z: float) -> Array:
 def inv_h(M: Array) -> Array:
     """Inverse of a homogeneous transform (exact for a rotation block)."""
     R = M[:3, :3]
-    out = np.eye(4)
+    out = np.empty((4, 4))  # (cheaper than eye: every entry is written)
     out[:3, :3] = R.T
     out[:3, 3] = -R.T @ M[:3, 3]
+    out[3] = _LAST_ROW
     return out
+
+
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
 
 
 def skew(t: Array) -> Array:

@@ -285,21 +285,23 @@ def _pose_and_jacobian(
                   (0.0, 0.0, 0.0, 1.0)))
     fMe = T @ tool
     (a00, a01, a02, ex), (a10, a11, a12, ey), (a20, a21, a22, ez) = fMe[:3].tolist()
-    out = []
+    # The six rows of eJe built directly (one C-ordered array, no transpose of per-column tuples).
+    r0: list[float] = []
+    r1: list[float] = []
+    r2: list[float] = []
+    r3: list[float] = []
+    r4: list[float] = []
+    r5: list[float] = []
     for zx, zy, zz, qx, qy, qz in cols:
         dx, dy, dz = ex - qx, ey - qy, ez - qz
         vx, vy, vz = zy * dz - zz * dy, zz * dx - zx * dz, zx * dy - zy * dx
-        out.append(
-            (
-                a00 * vx + a10 * vy + a20 * vz,
-                a01 * vx + a11 * vy + a21 * vz,
-                a02 * vx + a12 * vy + a22 * vz,
-                a00 * zx + a10 * zy + a20 * zz,
-                a01 * zx + a11 * zy + a21 * zz,
-                a02 * zx + a12 * zy + a22 * zz,
-            )
-        )
-    return fMe, np.array(out).T
+        r0.append(a00 * vx + a10 * vy + a20 * vz)
+        r1.append(a01 * vx + a11 * vy + a21 * vz)
+        r2.append(a02 * vx + a12 * vy + a22 * vz)
+        r3.append(a00 * zx + a10 * zy + a20 * zz)
+        r4.append(a01 * zx + a11 * zy + a21 * zz)
+        r5.append(a02 * zx + a12 * zy + a22 * zz)
+    return fMe, np.array((r0, r1, r2, r3, r4, r5))
 
 
 def urdf_fk_and_jacobian(chain: URDFChain, q: Array) -> tuple[Array, Array, Array]:
