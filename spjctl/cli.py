@@ -76,8 +76,9 @@ class _Group(TyperGroup):
             rv = super().main(args, prog_name, complete_var, False, **extra)
         except ClickException as exc:
             if type(exc).__name__ == "NoArgsIsHelpError":  # `spjctl` alone: the help, exit 2 (click's)
-                if exc.format_message().strip():  # plain help; typer's rich help is printed already
-                    exc.show()  # type: ignore[attr-defined]
+                text = exc.format_message()  # type: ignore[attr-defined]
+                if text.strip():  # plain help, to stdout as rich help is (typer's rich help is printed already)
+                    typer.echo(text)
                 sys.exit(exc.exit_code)  # type: ignore[attr-defined]
             ctx = getattr(exc, "ctx", None)
             where = f"{ctx.command_path}: " if ctx is not None else ""

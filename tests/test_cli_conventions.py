@@ -97,6 +97,13 @@ def test_bad_usage_is_one_line_and_exit_2(tmp_path: Path) -> None:
         assert r.stdout == ""
 
 
+def test_no_command_prints_the_help_on_stdout() -> None:
+    for args in ([], ["config"]):
+        r = runner.invoke(app, args, prog_name="spjctl")
+        assert r.exit_code == 2 and r.stdout.startswith(f"Usage: spjctl {' '.join(args)}".rstrip() + " [OPTIONS]")
+        assert "Commands:" in r.stdout and r.stderr == ""
+
+
 def test_bad_usage_from_the_real_command_is_one_line() -> None:
     r = spjctl("bench", "--repeat", "0")
     assert r.returncode == 2 and r.stdout == ""
@@ -294,3 +301,17 @@ def test_huge_but_finite_law_parameters_are_refused_at_load(tmp_path: Path) -> N
     f.write_text("controller:\n  alpha: 1.0e+308\n")
     r = runner.invoke(app, ["config", "show", str(f)])
     assert r.exit_code == 2 and one_line(r.stderr).startswith(f"error: {f}: controller.alpha: "), r.stderr
+
+
+def test_run_json_is_one_object_on_stdout_even_when_the_run_fails(tmp_path: Path) -> None:
+    """The real command, stdout a pipe: one line, one JSON object (NaN metrics as null); the
+    failure's one line goes to stderr."""
+    r = _run_home(tmp_path, "run", "--json", "--no-record", "--set", "loop.max_iterations=5")
+    assert r.returncode == 1 and one_line(r.stderr).startswith("run failed: budget (5 iterations)")
+    lines = r.stdout.splitlines()
+    assert len(lines) == 1
+    doc = json.loads(lines[0])
+    assert doc["reason"] == "budget" and not doc["succeeded"] and doc["metrics"]["iterations"] == 5
+    assert doc["log"] is None and doc["stop_confirmed"] is True
+    r = _run_home(tmp_path, "info", "--json", str(tmp_path / "missing.mcap"))
+    assert r.returncode == 2 and r.stdout == "" and "missing.mcap" in one_line(r.stderr)
