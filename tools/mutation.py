@@ -66,6 +66,12 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
         ["tests/test_kortex.py", "tests/test_kortex_fake.py", "tests/test_joint_limits.py",
          "tests/test_kortex_vision.py", "tests/test_gen3.py", "tests/test_kortex_adapter.py"],
     ),
+    # the fake behind kortex-fake and every Kortex test: its semantics and units are what those tests trust
+    "kortex-fake": (
+        ["drivers/kortex/fake.py", "drivers/kortex/fake_arm.py", "drivers/kortex/fake_messages.py"],
+        ["tests/test_kortex_fake.py", "tests/test_kortex.py", "tests/test_kortex_adapter.py",
+         "tests/test_kortex_vision.py"],
+    ),
 }
 
 #: Tests left out of mutation runs (they run in the suite as usual): real-time runs of a
