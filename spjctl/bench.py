@@ -728,6 +728,7 @@ class _WriterChildren:
         from spjctl.record import writer
 
         self._w = writer
+        self._before = writer._PROC  # (this process's own writer child, kept for after the bench)
         writer._PROC = None
         self.real = writer._writer_process()
         keep = writer.write_ring_rows
@@ -746,62 +747,86 @@ class _WriterChildren:
         for p in (self.stub, self.real):
             if p is not None:
                 p.kill()
-        self._w._PROC = None
+        self._w._PROC = self._before
+
+
+def _cpu_ns(pid: int) -> int | None:
+    """CPU time a process has run, in ns (Linux /proc/PID/schedstat; None elsewhere)."""
+    try:
+        return int(Path(f"/proc/{pid}/schedstat").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _paired_recording(cfg: RunConfig, tmp: Path, pairs: int) -> dict[str, Any]:
     """Loop iteration with the recorder (writer process) vs NullSink, interleaved: each recorded
     run between two unrecorded ones, so drifting machine load hits both alike; the cost is the
-    median of the differences. The same with the stub writer child (hand-off only), in the same
-    rounds. Then three more recorded runs timing the recorder's calls themselves."""
+    median of the differences. Each run is timed on the wall clock and on the loop thread's own
+    CPU clock (``time.thread_time``: what the loop's thread itself spends, without the time it
+    waits for a core that another process holds); the writer process's CPU time per iteration
+    is read from the kernel around each recorded run (loop and close: every row written). The
+    same with the stub writer child (the hand-off only), in the same rounds. Then three more
+    recorded runs timing the recorder's calls themselves."""
     from spjctl.driver import make_driver
     from spjctl.loop import run_loop
     from spjctl.record import McapRecorder
 
     n_run = [0]
     iterations: list[int] = []
+    medians: list[float] = []
+    writer_cpu: list[float] = []
     children = _WriterChildren()
 
-    medians: list[float] = []
-
-    def one(record: bool, in_call: bool = False, stub: bool = False) -> tuple[float, float]:
+    def one(record: bool, in_call: bool = False, stub: bool = False) -> tuple[float, float, float]:
+        """(wall s, loop thread CPU s, s in the recorder's calls) per iteration."""
         n_run[0] += 1
         children.use(stub)
         drv = make_driver(cfg)
         rec = McapRecorder(tmp / f"r{n_run[0]}.mcap", cfg, drv.info) if record else None
         sink = _InCall(rec) if in_call else rec
+        pid = rec._proc.pid if rec is not None and rec._proc is not None else None
+        w0 = _cpu_ns(pid) if pid is not None else None
         try:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             res = run_loop(cfg, drv, sink)
-            dt = time.perf_counter() - t0
+            dt, dc = time.perf_counter() - t0, time.thread_time() - c0
         finally:
             if rec is not None:
                 rec.close()
             drv.close()
         n = res.metrics.iterations
         iterations.append(n)
+        if w0 is not None and not stub:
+            w1 = _cpu_ns(pid)  # type: ignore[arg-type]
+            if w1 is not None:
+                writer_cpu.append((w1 - w0) * 1e-9 / n)
         if isinstance(sink, _InCall):
             medians.append(statistics.median(sink.each))
-            return dt / n, sink.seconds / n
-        return dt / n, 0.0
+            return dt / n, dc / n, sink.seconds / n
+        return dt / n, dc / n, 0.0
+
+    def diff(x: tuple[float, ...], y: tuple[float, ...], z: tuple[float, ...], i: int) -> float:
+        return x[i] - (y[i] + z[i]) / 2
 
     try:
         one(False), one(True), one(True, stub=True)  # warm: imports, the ring slots
-        nulls, recs, diffs, stub_diffs = [], [], [], []
+        nulls, nulls_cpu, recs, diffs, cpu_diffs, stub_diffs, stub_cpu = [], [], [], [], [], [], []
         for _ in range(pairs):
-            a, b, c = one(False)[0], one(True)[0], one(False)[0]
-            nulls.append((a + c) / 2)
-            recs.append(b)
-            diffs.append(b - (a + c) / 2)
-            d = one(True, stub=True)[0]
-            e = one(False)[0]
-            stub_diffs.append(d - (c + e) / 2)
-            nulls.append((c + e) / 2)
-        in_call = statistics.median(one(True, True)[1] for _ in range(3))
+            a, b, c = one(False), one(True), one(False)
+            d, e = one(True, stub=True), one(False)
+            nulls += [(a[0] + c[0]) / 2, (c[0] + e[0]) / 2]
+            nulls_cpu += [(a[1] + c[1]) / 2, (c[1] + e[1]) / 2]
+            recs.append(b[0])
+            diffs.append(diff(b, a, c, 0))
+            cpu_diffs.append(diff(b, a, c, 1))
+            stub_diffs.append(diff(d, c, e, 0))
+            stub_cpu.append(diff(d, c, e, 1))
+        in_call = statistics.median(one(True, True)[2] for _ in range(3))
     finally:
         children.close()
     n_med = statistics.median(nulls)
     over = statistics.median(diffs)
+    cpu_med = statistics.median(nulls_cpu)
     return {
         "iterations": statistics.median(iterations),
         "pairs": pairs,
@@ -810,11 +835,17 @@ def _paired_recording(cfg: RunConfig, tmp: Path, pairs: int) -> dict[str, Any]:
         "overhead_us": over * 1e6,
         "overhead_fraction": over / n_med,
         "overhead_us_each": [round(d * 1e6, 1) for d in diffs],
+        "iteration_null_cpu_us": cpu_med * 1e6,
+        "overhead_cpu_us": statistics.median(cpu_diffs) * 1e6,
+        "overhead_cpu_fraction": statistics.median(cpu_diffs) / cpu_med,
+        "overhead_cpu_us_each": [round(d * 1e6, 1) for d in cpu_diffs],
         "handoff_us": statistics.median(stub_diffs) * 1e6,
         "handoff_fraction": statistics.median(stub_diffs) / n_med,
         "handoff_us_each": [round(d * 1e6, 1) for d in stub_diffs],
+        "handoff_cpu_us": statistics.median(stub_cpu) * 1e6,
         "in_call_us": in_call * 1e6,
         "in_call_median_us": statistics.median(medians) * 1e6,
+        "writer_cpu_us": statistics.median(writer_cpu) * 1e6 if writer_cpu else None,
     }
 
 
@@ -1149,30 +1180,41 @@ def render(result: dict[str, Any]) -> list[Any]:
         t.add_row("  of which run_loop", f"{ep['loop_only_ms']:.1f} ms", "")
     if "recording" in result:
         rc = result["recording"]
+        held = f"180° held {rc['iterations']:.0f} it"
+        if "overhead_cpu_us" in rc:
+            ok = rc["overhead_cpu_fraction"] < TARGETS["recording_fraction"]
+            t.add_row(
+                f"recording cost per iteration, loop thread's CPU, paired (recorded vs NullSink, {held})",
+                f"{rc['overhead_cpu_us']:.1f} µs = {100 * rc['overhead_cpu_fraction']:.1f} % of "
+                f"{rc['iteration_null_cpu_us']:.0f} µs",
+                f"< 10 % {_mark(ok)}",
+            )
         ok = rc["overhead_fraction"] < TARGETS["recording_fraction"]
         t.add_row(
-            f"recording cost per iteration, paired (recorded vs NullSink, 180° held {rc['iterations']:.0f} it)",
+            f"recording cost per iteration, wall clock, paired ({held}; the writer's CPU competes at load)",
             f"{rc['overhead_us']:.1f} µs = {100 * rc['overhead_fraction']:.1f} % of {rc['iteration_null_us']:.0f} µs",
             f"< 10 % {_mark(ok)}",
         )
         if "handoff_us" in rc:
-            t.add_row("  the hand-off only, paired (writer child frees the rows unencoded)",
-                      f"{rc['handoff_us']:.1f} µs = {100 * rc['handoff_fraction']:.1f} %", "")
-        t.add_row("  inside the recorder's calls (loop thread): all / median iteration() call",
-                  f"{rc['in_call_us']:.1f} / {rc['in_call_median_us']:.1f} µs", "")
+            t.add_row("  the hand-off only, paired (writer child frees the rows unencoded): wall / CPU",
+                      f"{rc['handoff_us']:.1f} / {rc.get('handoff_cpu_us', float('nan')):.1f} µs", "")
+        if "in_call_median_us" in rc:
+            t.add_row("  inside the recorder's calls (loop thread): all / median iteration() call",
+                      f"{rc['in_call_us']:.1f} / {rc['in_call_median_us']:.1f} µs", "")
         if "episode" in rc:
             ep = rc["episode"]
-            frac, null_us = 100 * ep["overhead_fraction"], ep["iteration_null_us"]
             t.add_row(
-                f"  same, the 180° episode ({ep['iterations']:.0f} it)",
-                f"{ep['overhead_us']:.1f} µs = {frac:.1f} % of {null_us:.0f} µs (hand-off {ep['handoff_us']:.1f},"
-                f" in calls {ep['in_call_us']:.1f} µs)",
+                f"  the 180° episode ({ep['iterations']:.0f} it): CPU / wall / hand-off wall",
+                f"{ep.get('overhead_cpu_us', float('nan')):.1f} / {ep['overhead_us']:.1f} / "
+                f"{ep.get('handoff_us', float('nan')):.1f} µs",
                 "",
             )
         t.add_row("  recorder open + finalize", f"{rc['open_close_ms']:.1f} ms", "")
         if "writer_process_us" in rc:
             w_us, it_us = rc["writer_process_us"], rc["iteration_null_us"]
-            t.add_row("  writer process per iteration (foxglove-sdk MCAP writer)", f"{w_us:.0f} µs",
+            in_run = rc.get("writer_cpu_us")
+            t.add_row("  writer process per iteration (foxglove-sdk MCAP writer): alone / CPU in the runs",
+                      f"{w_us:.0f} / {'-' if in_run is None else f'{in_run:.0f}'} µs",
                       f"< {it_us:.0f} µs, keeps up {_mark(w_us < it_us)}")
     if "live" in result:  # spjctl.bench_live: --live, a subscribed WebSocket client vs none
         lv = result["live"]

@@ -145,15 +145,15 @@ def test_the_ring_writes_the_bytes_the_slow_path_writes(tmp_path: Path, case: st
     put = RowRing.put
     counts = {"ring": 0, "slow": 0}
 
-    def counting(self: RowRing, rec: IterationRecord) -> bool | str:
-        r = put(self, rec)
+    def counting(self: RowRing, rec: IterationRecord, wall: float = 0.0) -> bool | str:
+        r = put(self, rec, wall)
         counts["ring" if r is True else "slow"] += 1
         return r
 
     paths = []
     for how in ("ring", "slow"):
         if how == "slow":
-            monkeypatch.setattr(RowRing, "put", lambda self, rec: False)
+            monkeypatch.setattr(RowRing, "put", lambda self, rec, wall=0.0: False)
         else:
             monkeypatch.setattr(RowRing, "put", counting)
         p = tmp_path / f"{how}.mcap"
@@ -183,7 +183,7 @@ def test_hand_records_through_the_ring_and_the_slow_path_same_bytes(tmp_path: Pa
     out = []
     for how in ("ring", "slow"):
         if how == "slow":
-            monkeypatch.setattr(RowRing, "put", lambda self, rec: False)
+            monkeypatch.setattr(RowRing, "put", lambda self, rec, wall=0.0: False)
         p = tmp_path / f"{how}.mcap"
         cfg = load_config(None, ["record.writer=inline", "record.flush_period_s=1000"])
         rec = McapRecorder(p, cfg, _info())
@@ -331,3 +331,26 @@ def test_kill_9_of_the_loop_loses_no_iteration_it_reported(tmp_path: Path, realt
     assert r["data"].complete and not r["data"].problems
     assert r["k_loop"] > 0 and r["k_log"] >= r["k_loop"], r
     assert [o["k"] for o in r["data"].topic(T_OBS)] == list(range(r["k_log"] + 1))
+
+
+def test_chunks_close_where_the_loops_wall_clock_passed_the_flush_period(tmp_path: Path) -> None:
+    """The writer process closes the open chunk after the row at which the loop's clock (carried
+    in each row, never logged) passed record.flush_period_s since the last flush, as when the
+    loop's process told it when: here 1 s, rows 0.3 s apart, so flushes after rows 4 and 8."""
+    lay = RowLayout(2, 4)
+    ring = RowRing(lay, bytearray(HEADER_BYTES + 8 * lay.width * 16))
+    for k in range(10):
+        assert ring.put(_step4(k), wall=100.0 + 0.3 * k) is True
+    assert ring.rows[3, 11] == 100.0 + 0.9  # the wall column
+    p = tmp_path / "chunks.mcap"
+    lg = writer_mod._OpenLog(writer_mod._LogWriter(p, "spjasm", {}, {}), ring, 1.0, 100.0)
+    lg.catch_up(ring.count)
+    assert ring.counters[1] == 10 and lg.dirty  # all freed; rows 9 not flushed yet
+    lg.w.finish()
+    with open(p, "rb") as f:
+        times = [(r.message_start_time, r.message_end_time) for r in StreamReader(f, emit_chunks=True).records
+                 if isinstance(r, Chunk)]
+    ms = 1_000_000
+    assert times == [(0, 160 * ms), (200 * ms, 320 * ms), (360 * ms, 360 * ms)]  # t = 0.04 k
+    obs = read_log(p).topic(T_OBS)
+    assert [o["k"] for o in obs] == list(range(10)) and all("wall" not in o for o in obs)

@@ -232,7 +232,7 @@ class McapRecorder:
                 with self._proc.lock:
                     self._rid = self._proc.next_id
                     self._proc.next_id += 1
-                spec = (self._slot, *layout.as_tuple(), self.flush_period)
+                spec = (self._slot, *layout.as_tuple(), self.flush_period, time.monotonic())
                 with _signals_held():
                     self._proc.send(("o", self._rid, str(self.path), self.law, meta, viz, spec))
                 if live is not None:  # the server must be up (or its error known) before the run
@@ -286,19 +286,19 @@ class McapRecorder:
             if self._failed is not None:
                 self._raise_once()
                 return
+        now = time.monotonic()
         if obs.image is not None and self.image_every and rec.k % self.image_every == 0:
             self._slow(rec)  # a frame to encode (JPEG) and send
         else:
-            put = ring.put(rec)
+            put = ring.put(rec, now)
             if put is not True:
                 if put is not False:  # a reason string not seen before: its id first
                     self._new_reason(put)
-                    put = ring.put(rec)
+                    put = ring.put(rec, now)
                 if put is not True:
                     self._slow(rec)
         if self._t_sent is None:
             self._t_sent = t
-        now = time.monotonic()
         if now - self._w_sent >= self._send_period:
             self._t_sent, self._w_sent = t, now
             self._periodic(now, True)

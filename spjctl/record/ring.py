@@ -12,7 +12,7 @@ output of another class or with other scalar types) goes the slow way, as that t
 
 Row layout (``RowLayout``; n joints, p points), float64 each::
 
-    k, t, flags, reason id, sigma, lam, delta, err_norm, err_inf, cond, rank, (spare),
+    k, t, flags, reason id, sigma, lam, delta, err_norm, err_inf, cond, rank, wall (not logged),
     q (n), s (2p), Z (p), cMo (16), eJe (6n), cMo_true (16), qdot_cmd (n), qdot_applied (n),
     fMc_true (16), fMo_true (16)
 
@@ -35,11 +35,11 @@ from spjctl.sink import IterationRecord
 from spjctl.step import ControlOutput
 
 N_SCALARS = 12
-K, T, FLAGS, REASON, SIGMA, LAM, DELTA, ERR_NORM, ERR_INF, COND, RANK = range(11)
+K, T, FLAGS, REASON, SIGMA, LAM, DELTA, ERR_NORM, ERR_INF, COND, RANK, WALL = range(12)
 F_VALID, F_OUT, F_TIE, F_CMO, F_EJE, F_CMO_TRUE, F_FMC, F_FMO = (1 << i for i in range(8))
 
 _F64 = np.dtype(np.float64)  # the canonical instance: an array of float64 has this very object
-_SCALARS = struct.Struct("<11d")
+_SCALARS = struct.Struct("<12d")
 _FLOATS = (float, np.float64)
 _INTS = (int, np.int64, np.intp)
 _BOOLS = (bool, np.bool_)
@@ -99,7 +99,6 @@ class RowRing:
         n, p = layout.n_joints, layout.n_points
         self._n = (n, 2 * p, p)  # sizes checked one by one (the others: by the row's total)
         self._z16, self._zJ, self._zq = bytes(8 * 16), bytes(8 * 6 * n), bytes(8 * n)
-        self._pad = bytes(8 * (N_SCALARS - 11))
 
     def reset(self) -> None:
         """Start empty (a ring reused by the next recorder of this process)."""
@@ -116,11 +115,13 @@ class RowRing:
         self.freed = int(self.counters[1])
         return self.count - self.freed >= self.capacity
 
-    def put(self, rec: IterationRecord) -> bool | str:
+    def put(self, rec: IterationRecord, wall: float = 0.0) -> bool | str:
         """Copy one iteration into the next row and commit it: True. False when the layout cannot
         carry it (the caller sends it the slow way); a reason string not seen before (the caller
         tells the writer its id in :attr:`reasons`, then puts again). The caller made sure a
         row is free (:meth:`full`) and that no frame of this iteration is to be logged.
+        ``wall``: the loop's monotonic clock now (not logged: the writer closes a chunk where
+        the loop's wall time crossed a flush period, as when the loop itself said when).
 
         The row is one ``bytes.join`` of the scalars' ``struct`` bytes and each array's
         ``tobytes()`` (C order, as ``ravel``), written with one slice assignment: measured 1.1 us
@@ -176,7 +177,7 @@ class RowRing:
             b_cMo_t = cMo_t.tobytes()
         if out is None:
             b_qdot = self._zq
-            scalars = _SCALARS.pack(rec.k, obs.t, flags, rid, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            scalars = _SCALARS.pack(rec.k, obs.t, flags, rid, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, wall)
         else:
             if out.__class__ is not ControlOutput:
                 return False
@@ -192,8 +193,8 @@ class RowRing:
                 return False
             b_qdot = qdot.tobytes()
             flags |= (F_OUT | F_TIE) if tie else F_OUT
-            scalars = _SCALARS.pack(rec.k, obs.t, flags, rid, sigma, lam, delta, en, ei, cond, rank)
-        blob = b"".join((scalars, self._pad, q.tobytes(), s.tobytes(), Z.tobytes(), b_cMo, b_eJe, b_cMo_t, b_qdot,
+            scalars = _SCALARS.pack(rec.k, obs.t, flags, rid, sigma, lam, delta, en, ei, cond, rank, wall)
+        blob = b"".join((scalars, q.tobytes(), s.tobytes(), Z.tobytes(), b_cMo, b_eJe, b_cMo_t, b_qdot,
                          applied.tobytes(), b_fMc, b_fMo))
         if len(blob) != self._stride:  # a pose, eJe or a command of another size
             return False
@@ -247,7 +248,7 @@ def block_records(layout: RowLayout, rows: np.ndarray, reasons: list[str]) -> An
 
 def _record(layout: RowLayout, row: np.ndarray, scalars: list[float],
             reasons: list[str]) -> tuple[tuple[Any, ...], list[Any]]:
-    k, t, flags, reason, sigma, lam, delta, en, ei, cond, rank = scalars
+    k, t, flags, reason, sigma, lam, delta, en, ei, cond, rank = scalars[:11]
     flags = int(flags)
     out = None
     if flags & F_OUT:

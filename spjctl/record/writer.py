@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from spjctl.geometry import quaternion_from_matrix
-from spjctl.record.ring import RowLayout, RowRing, block_records, finite_rows
+from spjctl.record.ring import WALL, RowLayout, RowRing, block_records, finite_rows
 from spjctl.record.schemas import (
     SCHEMAS,
     T_ANNOT,
@@ -407,7 +407,7 @@ class _LogWriter:
         if viz.joints is not None:
             # The arm as the URDF draws it: world -> root, then one transform per joint at q;
             # the camera frame is the URDF's camera link (the model's eMc).
-            if np.isfinite(a[0]).all():
+            if finite or np.isfinite(a[0]).all():  # (finite: every array of the row is)
                 tfs = [_tfq(stamp, "world", viz.root, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))]
                 tfs += viz.links(stamp, a[0])
                 if a[9] is not None and np.isfinite(a[9]).all():
@@ -725,23 +725,27 @@ def _close_inherited(*keep: int) -> None:
 
 
 #: How often the writer process looks at the rings when no message wakes it (a live viewer
-#: sees a row this late at most, plus its encoding): every POLL_BUSY_S while rows come in (a
-#: safety stop then waits for only a few rows to be encoded), POLL_S when none came.
+#: sees a row this late at most, plus its encoding). Measured (bench --only recording, load 5):
+#: 2 ms cost the writer ~4 us more CPU per iteration in wake-ups than 20 ms, and the loop more
+#: wall time; 50 ms made the final safety stop wait longer for the backlog.
 POLL_S = 0.02
-POLL_BUSY_S = 0.002
 
 
 class _OpenLog:
     """The writer process's side of one open log: its writer, its ring and how far it got,
-    the reason strings the loop named, its flush clock (the open chunk is closed at least
-    every ``flush_period_s`` of wall time while rows come in)."""
+    the reason strings the loop named, and when to close the open chunk: after the row at
+    which the loop's wall clock (each row carries it) passed ``flush_period_s`` since the last
+    flush, as when the loop's process said when (the chunks of a run are laid out as before),
+    and on this process's own clock for anything else unflushed (an event with no rows after)."""
 
-    def __init__(self, w: _LogWriter, ring: RowRing | None, flush_period: float) -> None:
+    def __init__(self, w: _LogWriter, ring: RowRing | None, flush_period: float, wall0: float = 0.0) -> None:
         self.w, self.ring = w, ring
         self.done = 0
         self.reasons = [""]
         self.flush_period = flush_period
         self.flushed_at = time.monotonic()
+        self.flushed_wall = wall0  # the loop's wall clock at the last flush (its open at first)
+        self.last_wall = wall0
         self.dirty = False
 
     def catch_up(self, upto: int) -> None:
@@ -749,10 +753,25 @@ class _OpenLog:
         ring = self.ring
         if ring is None or upto <= self.done:
             return
-        write_ring_rows(self.w, ring.layout, ring.block(self.done, upto), self.reasons)
+        period, layout = self.flush_period, ring.layout
+        for blk in ring.block(self.done, upto):
+            start = 0
+            walls = blk[:, WALL].tolist()
+            for i, wall in enumerate(walls):
+                if wall - self.flushed_wall >= period:
+                    write_ring_rows(self.w, layout, [blk[start : i + 1]], self.reasons)
+                    self._flush(wall)
+                    start = i + 1
+            if start < len(blk):
+                write_ring_rows(self.w, layout, [blk[start:]], self.reasons)
+                self.dirty = True
+            self.last_wall = walls[-1]
         self.done = upto
         ring.done(upto)
-        self.dirty = True
+
+    def _flush(self, wall: float) -> None:
+        self.w.flush()
+        self.flushed_at, self.flushed_wall, self.dirty = time.monotonic(), wall, False
 
     def apply(self, op: tuple[Any, ...]) -> None:
         if op[0] == "r":  # the id of a reason string (the next one)
@@ -760,18 +779,18 @@ class _OpenLog:
             return
         self.w.apply(op)
         if op[0] == "f":
-            self.flushed_at, self.dirty = time.monotonic(), False
+            self.flushed_at, self.flushed_wall, self.dirty = time.monotonic(), self.last_wall, False
         elif op[0] == "m":
             self.dirty = True
 
     def flush_due(self, now: float) -> float:
-        """Flush if the period has passed with rows unflushed; seconds until the next is due."""
+        """Flush if this process's clock passed the period with something unflushed; seconds
+        until that is due."""
         if not self.dirty:
             return self.flush_period
         left = self.flushed_at + self.flush_period - now
         if left <= 0:
-            self.w.flush()
-            self.flushed_at, self.dirty = now, False
+            self._flush(self.last_wall)
             return self.flush_period
         return left
 
@@ -817,9 +836,11 @@ def _serve(rx: Any, tx: Any, arena: Any = None, slot_bytes: int = 0) -> None:
                 ring = None
                 flush_period = 1.0
                 if ring_spec is not None:
-                    slot, n_joints, n_points, flush_period = ring_spec
+                    slot, n_joints, n_points, flush_period, wall0 = ring_spec
                     ring = RowRing(RowLayout(n_joints, n_points), arena, slot * slot_bytes, slot_bytes)
-                logs[rid] = _OpenLog(_LogWriter(Path(path), law, meta, viz), ring, flush_period)
+                else:
+                    wall0 = time.monotonic()
+                logs[rid] = _OpenLog(_LogWriter(Path(path), law, meta, viz), ring, flush_period, wall0)
             else:
                 _, _, upto, heads, sizes, blob, tail = msg
                 closing = any(op[0] == "c" for op in tail)
@@ -860,18 +881,16 @@ def _serve(rx: Any, tx: Any, arena: Any = None, slot_bytes: int = 0) -> None:
                 break
             handle(msg)
             ready = rx.poll(0)
-        busy = False
         for rid, upto in counts:
             lg = logs.get(rid)
             if lg is not None and upto > lg.done:
-                busy = True
                 try:
                     lg.catch_up(upto)
                     lg.w.check()
                 except Exception as exc:
                     failed(rid, exc)
         now = time.monotonic()
-        timeout = None if not logs else POLL_BUSY_S if busy else POLL_S
+        timeout = None if not logs else POLL_S
         for rid, lg in list(logs.items()):
             try:
                 timeout = min(timeout, lg.flush_due(now))  # type: ignore[type-var]
