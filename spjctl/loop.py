@@ -190,7 +190,8 @@ def run_loop(
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 raise
             acc.step(out.sigma, out.err_norm, out.cond, out.qdot, applied, out.tie_break)
-            j = _first_out_of_limits(obs.q.tolist(), applied.tolist(), dt, q_lo, q_hi)
+            ql = obs.q.tolist() if type(obs.q) is np.ndarray else np.asarray(obs.q, dtype=np.float64).tolist()
+            j = _first_out_of_limits(ql, np.asarray(applied, dtype=np.float64).tolist(), dt, q_lo, q_hi)
             if j >= 0:
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 reason = "joint_limit"

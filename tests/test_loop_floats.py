@@ -171,3 +171,31 @@ def test_look_ahead_and_finite_on_floats() -> None:
     assert not _finite(np.zeros(3), np.array([[1.0, math.nan]]))
     assert not _finite(np.array([math.inf, -math.inf]))
     assert not _finite([1.0, math.inf])
+
+
+def test_loop_takes_joint_feedback_as_a_list() -> None:
+    """A driver whose Observation.q is a plain list of floats: the float checks take it as the arrays
+    did (same outcome and iterations as the simulator's own arrays)."""
+    from dataclasses import replace
+
+    from spjctl.loop import run_loop
+
+    cfg = load_config(None, ["driver=viper850-sim", "record.enabled=false"])
+    d = make_driver(cfg)
+    try:
+        want = run_loop(cfg, d)
+    finally:
+        d.close()
+    d = make_driver(cfg)
+    sim_read = d.read
+
+    def read_list() -> Observation:
+        obs = sim_read()
+        return replace(obs, q=obs.q.tolist())
+
+    d.read = read_list  # type: ignore[method-assign]
+    try:
+        got = run_loop(cfg, d)
+    finally:
+        d.close()
+    assert (got.reason, got.metrics.iterations) == (want.reason, want.metrics.iterations)
