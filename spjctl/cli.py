@@ -686,6 +686,11 @@ def check_writable(path: Path, what: str) -> None:
     say nothing to root or on a read-only mount); a file the probe created is removed."""
     if path.is_dir():
         raise fail_input(f"{what} {path}: is a directory (give a file name)")
+    for up in path.parents:  # mkdir would say "File exists" of a file in the way
+        if up.exists():
+            if not up.is_dir():
+                raise fail_input(f"{what} {path}: cannot write: {up} is not a directory")
+            break
     existed = path.exists() or path.is_symlink()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -122,8 +122,10 @@ def test_bench_refuses_an_unwritable_json_path_before_benchmarking(tmp_path: Pat
     monkeypatch.setattr(spjctl.bench, "run_bench", never)
     afile = tmp_path / "afile"
     afile.write_text("x")
-    for path, says in ((tmp_path, "is a directory"), (afile / "r.json", "cannot write"),
-                       (afile / "sub" / "r.json", "cannot write")):
+    ro = Path("/proc/spjctl-bench.json")  # a file system nobody (root included) can create a file in
+    for path, says in ((tmp_path, "is a directory"), (afile / "r.json", f"cannot write: {afile} is not a directory"),
+                       (afile / "sub" / "r.json", f"cannot write: {afile} is not a directory"),
+                       (ro, "cannot write: ")):
         r = runner.invoke(app, ["bench", "--only", "pinv", "--json", str(path)])
         assert r.exit_code == 2, r.output
         line = one_line(r.stderr)
