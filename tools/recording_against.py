@@ -4,7 +4,8 @@
 
 Each round runs, for each tree in turn (alternating which goes first), a fresh process that
 measures three (NullSink, recorder, NullSink) triples of the 180 deg case held for 1,500
-iterations and prints the median iteration and the median recorded-minus-unrecorded difference;
+iterations and prints the median iteration and the median recorded-minus-unrecorded difference,
+on the wall clock and on the loop thread's CPU clock (``time.thread_time``);
 the script prints the medians over the rounds and the load average before and after. Only the
 public API (``McapRecorder``, ``run_loop``) is used, so any revision with the writer process
 (2026-12, issue 10) can be measured. The revision's files come from ``git archive``
@@ -37,21 +38,23 @@ def run(record):
     n[0] += 1
     drv = make_driver(cfg)
     rec = McapRecorder(tmp / f"r{n[0]}.mcap", cfg, drv.info) if record else None
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     res = run_loop(cfg, drv, rec)
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.thread_time() - c0
     if rec is not None:
         rec.close()
     drv.close()
-    return dt / res.metrics.iterations
+    return dt / res.metrics.iterations, dc / res.metrics.iterations
 
 run(False), run(True)
-nulls, diffs = [], []
+nulls, diffs, cpu = [], [], []
 for _ in range(3):
     a, b, c = run(False), run(True), run(False)
-    nulls.append((a + c) / 2)
-    diffs.append(b - (a + c) / 2)
-print(json.dumps({"null_us": statistics.median(nulls) * 1e6, "recording_us": statistics.median(diffs) * 1e6}))
+    nulls.append((a[0] + c[0]) / 2)
+    diffs.append(b[0] - (a[0] + c[0]) / 2)
+    cpu.append(b[1] - (a[1] + c[1]) / 2)
+print(json.dumps({"null_us": statistics.median(nulls) * 1e6, "recording_us": statistics.median(diffs) * 1e6,
+                  "recording_cpu_us": statistics.median(cpu) * 1e6}))
 """
 
 
@@ -84,8 +87,10 @@ def main() -> None:
     for name, rs in got.items():
         null = statistics.median(r["null_us"] for r in rs)
         rec = statistics.median(r["recording_us"] for r in rs)
+        cpu = statistics.median(r["recording_cpu_us"] for r in rs)
         each = ", ".join(f"{r['recording_us']:.0f}" for r in rs)
-        print(f"{name:>24}: iteration {null:.0f} us, recording +{rec:.1f} us = {100 * rec / null:.1f} % ({each})")
+        print(f"{name:>24}: iteration {null:.0f} us, recording +{rec:.1f} us = {100 * rec / null:.1f} % ({each});"
+              f" loop thread CPU +{cpu:.1f} us")
 
 
 if __name__ == "__main__":
