@@ -34,7 +34,7 @@ def start_realtime_run(log: Path, *more: str) -> tuple[subprocess.Popen[str], fl
 
 #: A loaded machine (load 7 on 2 cores) deschedules the loop for longer than the default deadline
 #: (2 x dt = 80 ms): the safety stop then ends the run ("deadline") before the signal comes. The
-#: signal tests are about the signal: their deadline is 1000 x dt (40 s).
+#: signal and kill tests are about the signal or the kill: their deadline is 1000 x dt (40 s).
 NO_DEADLINE = ("--set", "loop.deadline_factor=1000")
 #: ...and a run that only the signal ends (a 180 deg run converges in ~7 s of real time).
 UNTIL_KILLED = ("--set", "loop.threshold=1e-300", "--set", "loop.max_iterations=200000")
@@ -82,7 +82,7 @@ def test_sigint_and_sigterm_leave_a_finalized_log(tmp_path: Path, sig: signal.Si
 @pytest.mark.parametrize("writer", ["process", "inline"])
 def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, writer: str) -> None:
     log = tmp_path / "run.mcap"
-    p, t_created = start_realtime_run(log, "--set", f"record.writer={writer}")
+    p, t_created = start_realtime_run(log, "--set", f"record.writer={writer}", *NO_DEADLINE)
     time.sleep(3.5)
     t_kill = time.monotonic()
     assert p.poll() is None, p.communicate()  # still running when killed
