@@ -225,6 +225,7 @@ class McapRecorder:
                 self._ring = RowRing(layout, bytearray(HEADER_BYTES + 8 * layout.width * self.INLINE_ROWS))
             else:
                 self._slot, self._ring = got
+                self._proc.keep_off_this_cpu()
             self._lw: _LogWriter | None = None
             if self._proc is None:
                 self._lw = _LogWriter(self.path, self.law, meta, viz)
@@ -338,6 +339,7 @@ class McapRecorder:
             self._fail(f"the log writer process died (pid {proc.pid})")
         else:
             self._check_file()
+            proc.keep_off_this_cpu()  # (the loop may have moved to another CPU)
 
     def _room(self) -> None:
         """The ring is full. Inline: encode it. Process: wait for the writer, which is behind

@@ -644,6 +644,7 @@ class _WriterProcess:
         self.lock = threading.Lock()
         self.next_id = 0
         self.free_slots = list(range(self.SLOTS - 1, -1, -1))
+        self.off_cpu: int | None = None  # the CPU the writer is kept off (keep_off_this_cpu)
         self.errors: dict[int, str] = {}  # rid -> the first error of that log
         self.acks: dict[int, str | None] = {}
 
@@ -656,6 +657,21 @@ class _WriterProcess:
         ring = RowRing(layout, self.arena, slot * self.SLOT_BYTES, self.SLOT_BYTES)
         ring.reset()
         return slot, ring
+
+    def keep_off_this_cpu(self) -> None:
+        """Let the writer run on every CPU this process may use but the one it runs on now (the
+        loop's), if there is another; again only when the loop has moved. Measured (180 deg held
+        1,500 it, load 1.7 on 2 cores, paired): the recording's wall-clock cost per iteration
+        35 us unpinned (16-48: the woken writer often time-shared the loop's core) and 20.5 us
+        pinned (17-23), the loop thread's CPU 10.3 vs 9.7 us."""
+        cpu = _current_cpu()
+        if cpu is None or cpu == self.off_cpu:
+            return
+        self.off_cpu = cpu
+        with contextlib.suppress(AttributeError, OSError):
+            allowed = os.sched_getaffinity(0)
+            if len(allowed) > 1:
+                os.sched_setaffinity(self.pid, allowed - {cpu})
 
     def give_back(self, slot: int) -> None:
         """The slot's log was closed and acknowledged: the child reads it no more."""
@@ -710,6 +726,15 @@ class _WriterProcess:
                 c.close()
             except OSError:
                 pass
+
+
+def _current_cpu() -> int | None:
+    """The CPU this thread runs on now (Linux: field 39 of /proc/thread-self/stat)."""
+    try:
+        with open("/proc/thread-self/stat", "rb") as f:
+            return int(f.read().rsplit(b")", 1)[1].split()[36])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _close_inherited(*keep: int) -> None:
