@@ -573,3 +573,42 @@ def test_protobuf_too_new_says_its_first_line_only(wheel) -> None:
     with pytest.raises(ConfigError) as e:
         load_kortex_api()
     assert str(e.value) == f"{INSTALL_HINT} [protobuf too new: Descriptors cannot be created directly.]"
+
+
+# -- the camera's intrinsics in the log (issue 11.3: /camera/calibration for the viewer) ----------------
+def test_the_driver_declares_the_intrinsics_its_camera_uses(tmp_path: Path) -> None:
+    # analytic camera at 320x240: the Gen3 colour calibration (Kinova's, 640x480) halved
+    drv = on_fake(fake_cfg(tmp_path, "camera.width=320", "camera.height=240"))
+    try:
+        assert drv.info.intrinsics == (FX / 2, FY / 2, CX / 2, CY / 2, 320, 240)
+    finally:
+        drv.close()
+    # OpenCV camera with explicit intrinsics: exactly those, not the vision module's
+    video = tag_video(tmp_path / "tag.avi", K_640, POSES)
+    cfg = fake_cfg(tmp_path, "camera.kind=opencv", f"camera.device={video}", "target.half_size=0.048",
+                   "camera.px=600", "camera.py=610", "camera.u0=320", "camera.v0=240")
+    drv = on_fake(cfg, camera="opencv")
+    try:
+        assert drv.info.intrinsics == (600.0, 610.0, 320.0, 240.0, 640, 480)
+    finally:
+        drv.close()
+
+
+def test_a_kortex_fake_run_logs_the_camera_calibration(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    from spjctl.config import load_config
+    from spjctl.episode import run_episode
+    from spjctl.record import T_CALIB
+
+    cfg = load_config(None, ["driver=kortex-fake", "loop.max_iterations=3", f"record.path={tmp_path / 'k.mcap'}",
+                             "camera.px=700", "camera.py=701", "camera.u0=300", "camera.v0=200"])
+    _, log = run_episode(cfg)
+    with open(log, "rb") as f:
+        cals = [json_msg for _, ch, json_msg in make_reader(f).iter_messages() if ch.topic == T_CALIB]
+    assert len(cals) == 1  # at the start (the 3D panel's frustum); no frames, so no more
+    import orjson
+
+    cal = orjson.loads(cals[0].data)
+    assert (cal["width"], cal["height"], cal["frame_id"]) == (640, 480, "camera")
+    assert cal["K"] == [700.0, 0.0, 300.0, 0.0, 701.0, 200.0, 0.0, 0.0, 1.0]

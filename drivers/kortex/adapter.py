@@ -69,6 +69,7 @@ enforced, 5 deg position margins by default).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from collections.abc import Callable
@@ -430,16 +431,18 @@ class KortexDriver:
         from drivers.inject import Injector
 
         # Depth source only (camera.depth): estimated, the camera's own, unless desired is asked for.
-        self.inject = Injector(cfg, camera_intrinsics(cfg, model.intrinsics_640), model.eMc, target)
+        intr = camera_intrinsics(cfg, model.intrinsics_640)
+        self.inject = Injector(cfg, intr, model.eMc, target)
         self.camera: Any = None
         if camera_kind == "opencv":
             pass  # built once the arm answers: its VisionConfig service may give the intrinsics
         elif camera_kind == "analytic":
-            from drivers.cameras import AnalyticCamera, camera_intrinsics
+            from drivers.cameras import AnalyticCamera
 
+            self._publish_intrinsics(intr)
             self.camera = AnalyticCamera(
                 target.points_o,
-                camera_intrinsics(cfg, model.intrinsics_640),
+                intr,
                 cfg.camera.noise_px,
                 cfg.camera.pose_source,
                 cfg.seed,
@@ -458,9 +461,9 @@ class KortexDriver:
                 self.camera = self._vision_camera(cfg, target.points_o, default_device)
                 # the depth source (camera.depth) sees the camera's own intrinsics (file or VisionConfig)
                 K, cal = self.camera.calib.K, self.camera.calib
-                self.inject = Injector(
-                    cfg, Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], cal.width, cal.height), model.eMc, target
-                )
+                intr = Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], cal.width, cal.height)
+                self.inject = Injector(cfg, intr, model.eMc, target)
+                self._publish_intrinsics(intr)
         except BaseException:
             self.close()
             raise
@@ -468,6 +471,16 @@ class KortexDriver:
         self.t0 = clock.now()
         # The virtual target sits where cMo0 puts it from the start pose.
         self.fMo = self._fMc(self.q) @ target.cMo0
+
+    def _publish_intrinsics(self, intr: Any) -> None:
+        # The log's /camera/calibration (the viewer's frustum and the pixels of s*): the
+        # intrinsics the camera really uses (camera.calibration, camera.px..v0 or VisionConfig).
+        self.info = dataclasses.replace(
+            self.info,
+            intrinsics=(
+                float(intr.px), float(intr.py), float(intr.u0), float(intr.v0), int(intr.width), int(intr.height)
+            ),
+        )
 
     def _vision_camera(self, cfg: RunConfig, points_o: Array, default_device: str | None) -> Any:
         """The OpenCV camera: ``camera.device``, else ``default_device`` (a Gen3's vision module:
