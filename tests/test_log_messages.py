@@ -64,9 +64,11 @@ def _by_topic(path: Path) -> dict[str, list[tuple[int, dict[str, Any]]]]:
     return out
 
 
-@pytest.fixture(scope="module")
-def viewer_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    p = tmp_path_factory.mktemp("msgs") / "view.mcap"
+@pytest.fixture
+def viewer_log(tmp_path: Path) -> Path:
+    # Recorded for each test (~20 ms): mutmut maps each mutant to the tests that ran its code, and a
+    # module fixture's run would be counted for the first test only.
+    p = tmp_path / "view.mcap"
     cfg = load_config(None, ["record.writer=inline", "camera.kind=rendered", "camera.depth=estimated",
                              "record.image_every=1", "target.half_size=0.05"])
     with McapRecorder(p, cfg, _info()) as rec:
@@ -78,6 +80,11 @@ def viewer_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
         rec.event(2.0, "safety_stop", {"reason": "deadline", "detail": "late"})
         rec.event(2.0, "safety_stop", {"reason": "converged", "detail": "done"})
         rec.event(2.0, "end", {"reason": "budget", "detail": "3 iterations"})
+        rec.event(2.0, "safety_stop", {"reason": "settled"})
+        rec.event(2.0, "end", {"reason": "settled", "detail": ""})
+        rec.event(2.0, "end", {"reason": "converged"})
+        rec.event(2.0, "end", {})
+        rec.event(2.0, "mode_switch", {})
     return p
 
 
@@ -158,7 +165,12 @@ def test_the_annotations_s_star_corners_and_trails_in_pixels(viewer_log: Path) -
     assert first["points"][2]["points"] == [{"x": 10.0, "y": 20.0}, {"x": 30.0, "y": 40.0}]
     assert [(t["text"], t["position"]) for t in first["texts"]] == [("0", {"x": 16.0, "y": 14.0}),
                                                                      ("1", {"x": 36.0, "y": 34.0})]
-    assert all(t["text_color"] == red and t["font_size"] == 14.0 for t in first["texts"])
+    clear = {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.0}
+    assert all(t["text_color"] == red and t["font_size"] == 14.0 and t["background_color"] == clear
+               and t["metadata"] == [] and t["timestamp"] == {"sec": 1, "nsec": 500_000_000} for t in first["texts"])
+    assert first["circles"] == [] and first["metadata"] == [] and first["timestamp"] == {"sec": 1, "nsec": 500_000_000}
+    assert all(p["fill_color"] == clear and p["outline_colors"] == [] and p["metadata"] == []
+               and p["timestamp"] == {"sec": 1, "nsec": 500_000_000} for p in first["points"])
     # the second frame: feature 0 moved 80 px (0.1 in x), the others did not: one trail of two points
     _, second = ann[1]
     trails = [p for p in second["points"] if p["type"] == 3]
@@ -170,6 +182,20 @@ def test_the_annotations_s_star_corners_and_trails_in_pixels(viewer_log: Path) -
 def test_the_target_scene(viewer_log: Path) -> None:
     ((t, scene),) = _by_topic(viewer_log)["/target/scene"]
     assert t == 1_500_000_000
+    at0 = {"x": 0.0, "y": 0.0, "z": 0.0}
+    up = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    red = {"r": 1.0, "g": 0.15, "b": 0.15, "a": 1.0}
+    h = 0.05  # target.half_size: a 10 cm square, a 1 cm sphere at each corner
+    assert scene == {"deletions": [], "entities": [{
+        "timestamp": {"sec": 1, "nsec": 500_000_000}, "frame_id": "target", "id": "target",
+        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True, "metadata": [], "arrows": [], "cylinders": [],
+        "lines": [], "triangles": [], "texts": [], "models": [],
+        "cubes": [{"pose": {"position": at0, "orientation": up}, "size": {"x": 2 * h, "y": 2 * h, "z": 0.002},
+                   "color": {"r": 0.9, "g": 0.9, "b": 0.9, "a": 0.8}}],
+        "spheres": [{"pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": up},
+                     "size": {"x": 0.01, "y": 0.01, "z": 0.01}, "color": red}
+                    for x, y in ((-h, -h), (h, -h), (h, h), (-h, h))],
+    }]}
     (e,) = scene["entities"]
     assert e["frame_id"] == "target" and e["timestamp"] == {"sec": 1, "nsec": 500_000_000}
     (cube,) = e["cubes"]
@@ -191,7 +217,15 @@ def test_events_as_log_lines_with_their_level(viewer_log: Path) -> None:
         (3, "safety_stop: deadline (late)"),  # a stop that is not the run's success is a warning
         (2, "safety_stop: converged (done)"),
         (4, "end: budget (3 iterations)"),  # a run that did not converge ends in an error line
+        (2, "safety_stop: settled ()"),
+        (2, "end: settled ()"),
+        (2, "end: converged ()"),
+        (2, "end: ? ()"),  # no reason recorded: not an error either
+        (2, "mode_switch at k=None: sigma None -> None"),
     ]
+    assert next(m for _, m in _by_topic(viewer_log)["/spjctl/log"]) == {
+        "timestamp": {"sec": 2, "nsec": 0}, "level": 2, "message": "mode_switch at k=2: sigma 2 -> 1", "name": "spjctl",
+        "file": "", "line": 0}
     _, first = _by_topic(viewer_log)["/spjctl/log"][0]
     assert first["timestamp"] == {"sec": 2, "nsec": 0} and first["name"] == "spjctl"
 
