@@ -397,3 +397,44 @@ def test_versions_name_what_shaped_the_numbers() -> None:
     assert v["spjctl"] == __version__ and v["python"] == platform.python_version() and v["numpy"] == np.__version__
     for pkg in ("mcap", "pydantic", "pybullet", "opencv-python-headless"):
         assert v[pkg] == version(pkg), pkg
+
+
+# -- the file under the log -------------------------------------------------------------------------
+def test_open_log_makes_folders_refuses_or_numbers_an_existing_log(tmp_path: Path) -> None:
+    import os
+
+    from spjctl.record.recorder import LogExistsError, open_log
+
+    p = tmp_path / "a" / "b" / "run.mcap"
+    fd, got = open_log(p)
+    os.close(fd)
+    assert got == p and p.exists()
+    p.write_bytes(b"a previous run")
+    with pytest.raises(LogExistsError, match="log exists"):
+        open_log(p)  # overwriting must be asked for
+    assert p.read_bytes() == b"a previous run"
+    names = []
+    for _ in range(2):
+        fd, got = open_log(p, unique=True)
+        os.close(fd)
+        names.append(got.name)
+    assert names == ["run-2.mcap", "run-3.mcap"] and p.read_bytes() == b"a previous run"
+    fd, got = open_log(p, overwrite=True)
+    os.close(fd)
+    assert got == p and p.read_bytes() == b""  # replaced when asked
+    fd, got = open_log(p, overwrite=True, unique=True)  # unique wins: nothing is replaced
+    os.close(fd)
+    assert got.name == "run-4.mcap"
+
+
+def test_a_recorder_given_a_path_replaces_the_file_unless_told_not_to(tmp_path: Path) -> None:
+    from spjctl.record.recorder import LogExistsError
+
+    p = tmp_path / "r.mcap"
+    p.write_bytes(b"old")
+    cfg = load_config(None, ["record.writer=inline"])
+    with McapRecorder(p, cfg, _info(urdf=None, intrinsics=None)) as rec:
+        rec.iteration(_step(0, 0.0, S_STAR))
+    assert len(read_log(p).topic("/spjctl/observation")) == 1
+    with pytest.raises(LogExistsError):
+        McapRecorder(p, cfg, _info(urdf=None, intrinsics=None), overwrite=False)

@@ -699,3 +699,21 @@ def test_the_search_never_goes_back_before_the_damaged_record() -> None:
     assert [dict(m.metadata) for m in s.metadata] == [{"k": "v\x0f"}]
     assert s.problems == [f"file ends inside a record at byte {pos} (Channel does not parse (EndOfFile)): the last 12 "
                           "byte(s) are unreadable (truncated, or damaged to the end)"]
+
+
+def test_partial_allows_one_missing_observation_only_for_a_run_cut_short(tmp_path: Path) -> None:
+    from spjctl.record import LogData
+
+    p = tmp_path / "x.mcap"
+
+    def ended(n_obs: int, reason: str) -> str | None:
+        return LogData(p, complete=True, messages={"/spjctl/observation": [{}] * n_obs, "/spjctl/events": [
+            {"kind": "end", "data": {"reason": reason, "metrics": {"iterations": 10}}}]}).partial()
+
+    short = f"{p}: ends before its recorded iteration count (%d observations, 10 iterations)"
+    for reason in ("interrupted", "error", "record_failed"):  # the step it was in may not be recorded
+        assert ended(9, reason) is None, reason
+        assert ended(8, reason) == short % 8, reason
+    for reason in ("converged", "budget", "deadline"):
+        assert ended(9, reason) == short % 9, reason
+        assert ended(10, reason) is None
