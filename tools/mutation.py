@@ -307,6 +307,9 @@ def retest(module: str, jobs: int, profile: str) -> Result:
                  if v in ("survived", "no tests")]
     for t in (ROOT / "tests").glob("*.py"):
         shutil.copy2(t, work / "tests" / t.name)
+    # mutmut keeps which tests ran each function by test name: a test that changed (a fixture made
+    # per-test, a new call) keeps its old entry, and its new coverage would be missed.
+    (work / "mutants" / "mutmut-stats.json").unlink(missing_ok=True)
     if survivors:
         _run_mutmut(work, jobs, profile, survivors)
     res = collect(module, work)
