@@ -6,6 +6,7 @@ the camera's K and P, s* in pixels, the target's square, the events' log lines a
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from pathlib import Path
@@ -438,3 +439,74 @@ def test_a_recorder_given_a_path_replaces_the_file_unless_told_not_to(tmp_path: 
     assert len(read_log(p).topic("/spjctl/observation")) == 1
     with pytest.raises(LogExistsError):
         McapRecorder(p, cfg, _info(urdf=None, intrinsics=None), overwrite=False)
+
+
+def test_whole_messages_of_a_step_and_a_held_step(tmp_path: Path) -> None:
+    """Plain float64 records (they travel as rows of numbers to the writer): every message whole."""
+    p = tmp_path / "rows.mcap"
+    cfg = load_config(None, ["record.writer=inline"])
+    law = cfg.controller.law
+    step = IterationRecord(
+        k=3, obs=Observation(t=0.125, q=np.array([0.5, -0.25]), s=np.array([[0.1, 0.2]]), Z=np.array([1.5]),
+                             cMo=None, cMo_true=FMO, fMc_true=FMC, fMo_true=None),
+        eJe=np.arange(12.0).reshape(6, 2),
+        out=ControlOutput(qdot=np.array([0.25, -0.5]), sigma=2, lam=0.75, delta=math.pi / 2, err_norm=0.5,
+                          err_inf=0.375, cond=4.0, rank=2, tie_break=True),
+        applied=np.array([0.125, -0.25]))
+    held = IterationRecord(
+        k=4, obs=Observation(t=0.25, q=np.array([0.5, -0.25]), s=np.array([[0.3, 0.4]]), Z=np.array([2.0]),
+                             cMo=np.eye(4), valid=False, reason="occluded"),
+        eJe=None, out=None, applied=np.array([0.0, 0.0]))
+    with McapRecorder(p, cfg, _info(urdf=None, intrinsics=None)) as rec:
+        rec.iteration(step)
+        rec.iteration(held)
+    msgs = _by_topic(p)
+    (t3, o3), (t4, o4) = msgs["/spjctl/observation"]
+    assert (t3, t4) == (125_000_000, 250_000_000)
+    assert o3 == {"k": 3, "t": 0.125, "q": [0.5, -0.25], "s": [0.1, 0.2], "Z": [1.5], "valid": True, "reason": "",
+                  "eJe": list(np.arange(12.0)), "cMo_true": FMO.ravel().tolist(), "unset": ["cMo"]}
+    assert o4 == {"k": 4, "t": 0.25, "q": [0.5, -0.25], "s": [0.3, 0.4], "Z": [2.0], "cMo": np.eye(4).ravel().tolist(),
+                  "valid": False, "reason": "occluded", "unset": ["eJe", "cMo_true"]}
+    (_, c3), (_, c4) = msgs["/spjctl/controller"]
+    assert c3 == {"k": 3, "t": 0.125, "law": law, "sigma": 2, "mode": "rfm", "lam": 0.75, "delta_deg": 90.0,
+                  "err_norm": 0.5, "err_inf": 0.375, "cond": 4.0, "rank": 2, "tie_break": True, "held": False}
+    assert c4 == {"k": 4, "t": 0.25, "law": law, "held": True,
+                  "unset": ["sigma", "mode", "lam", "delta_deg", "err_norm", "err_inf", "cond", "rank", "tie_break"]}
+    (_, m3), (_, m4) = msgs["/spjctl/command"]
+    assert m3 == {"k": 3, "t": 0.125, "qdot_cmd": [0.25, -0.5], "qdot_applied": [0.125, -0.25]}
+    assert m4 == {"k": 4, "t": 0.25, "qdot_cmd": [0.0, 0.0], "qdot_applied": [0.0, 0.0]}
+    ((_, tf3),) = msgs["/tf"]  # the held step has no camera pose: no transform
+    (cam,) = tf3["transforms"]
+    assert cam["child_frame_id"] == "camera" and cam["translation"] == {"x": 1.0, "y": 2.0, "z": 3.0}
+
+
+def test_the_schema_builders() -> None:
+    from spjctl.record.schemas import SCHEMAS, T_TF, _arr, _official, _t
+
+    assert _t("time (s)") == {"type": "number", "description": "time (s)"}
+    assert _arr("q (rad)") == {"type": "array", "items": {"type": "number"}, "description": "q (rad)"}
+    assert _arr("keys", "string") == {"type": "array", "items": {"type": "string"}, "description": "keys"}
+    path = Path(__file__).parent.parent / "spjctl" / "record" / "foxglove" / "FrameTransforms.json"
+    assert _official("FrameTransforms") == json.loads(path.read_text()) == SCHEMAS[T_TF][1]
+
+
+def test_a_step_at_a_non_finite_time_is_logged_at_zero(tmp_path: Path) -> None:
+    p = tmp_path / "nan_t.mcap"
+    with McapRecorder(p, load_config(None, ["record.writer=inline"]), _info(urdf=None, intrinsics=None)) as rec:
+        rec.iteration(_step(0, math.nan, S_STAR))
+    ((t, o),) = _by_topic(p)["/spjctl/observation"]
+    assert t == 0 and "t" in o["unset"] and "t" not in o
+
+
+def test_the_data_section_has_a_crc(tmp_path: Path) -> None:
+    from mcap.records import DataEnd
+    from mcap.stream_reader import StreamReader
+
+    p = tmp_path / "crc.mcap"
+    with McapRecorder(p, load_config(None, ["record.writer=inline"]), _info(urdf=None, intrinsics=None)) as rec:
+        rec.iteration(_step(0, 0.0, S_STAR))
+    raw = p.read_bytes()
+    (end,) = [r for r in StreamReader(io.BytesIO(raw)).records if isinstance(r, DataEnd)]
+    import zlib
+
+    assert end.data_section_crc != 0 and end.data_section_crc == zlib.crc32(raw[: raw.rindex(b"\x0f\x04" + bytes(7))])

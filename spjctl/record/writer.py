@@ -333,7 +333,7 @@ class _LogWriter:
         if self._live is not None:
             self._live.log(topic, ns, payload)
 
-    def row(self, head: tuple[Any, ...], a: list[Any], finite: bool = False) -> None:
+    def row(self, head: tuple[Any, ...], a: list[Any], finite: bool) -> None:
         """Messages of one iteration: ``head`` = (k, t, valid, reason, out, image), ``a`` the
         :data:`N_ARRAYS` flat arrays; ``out`` = (sigma, mode, lam, delta, err_norm, err_inf,
         cond, rank, tie_break) of the control law (10)/(19), or None when the step held.
