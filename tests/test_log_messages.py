@@ -313,6 +313,10 @@ def test_a_joint_turns_after_its_origin() -> None:
     [
         ("<robot><joint", "not XML: "),
         (_joint(parent=""), "joint j: no parent or child link"),
+        (_joint(parent="<parent/>"), "joint j: no parent or child link"),
+        ('<robot><joint type="fixed"><child link="b"/></joint></robot>', "joint ?: no parent or child link"),
+        ('<robot><joint name="t"><parent link="a"/><child link="b"/></joint></robot>',
+         "joint t: type '' is not revolute, continuous or fixed"),
         (_joint(child='<child link=""/>'), "joint j: no parent or child link"),
         (_joint(origin='<origin xyz="0 0"/>'), "joint j origin xyz: not 3 finite numbers: '0 0'"),
         (_joint(origin='<origin rpy="0 nan 0"/>'), "joint j origin rpy: not 3 finite numbers: '0 nan 0'"),
@@ -337,12 +341,13 @@ def test_movable_joints_take_q_in_document_order() -> None:
             '<joint name="f" type="fixed"><parent link="a"/><child link="b"/></joint>'
             '<joint name="m1" type="revolute"><parent link="b"/><child link="c"/><axis xyz="0 0 1"/></joint>'
             '<joint name="m2" type="revolute"><parent link="c"/><child link="d"/><axis xyz="0 0 1"/></joint>'
+            '<joint name="m3" type="continuous"><parent link="d"/><child link="e"/><axis xyz="0 0 1"/></joint>'
             "</robot>")
     root, joints = parse_urdf(text)
-    assert root == "a" and [j.index for j in joints] == [-1, 0, 1]
-    tfs = LinkTransforms(joints)({"sec": 3, "nsec": 4}, np.array([math.pi, 0.0]))
-    assert [t["rotation"]["z"] for t in tfs] == pytest.approx([0.0, 1.0, 0.0], abs=1e-15)
-    assert [t["rotation"]["w"] for t in tfs] == pytest.approx([1.0, 0.0, 1.0], abs=1e-15)
+    assert root == "a" and [j.index for j in joints] == [-1, 0, 1, 2]
+    tfs = LinkTransforms(joints)({"sec": 3, "nsec": 4}, np.array([math.pi, 0.0, math.pi]))
+    assert [t["rotation"]["z"] for t in tfs] == pytest.approx([0.0, 1.0, 0.0, 1.0], abs=1e-15)
+    assert [t["rotation"]["w"] for t in tfs] == pytest.approx([1.0, 0.0, 1.0, 0.0], abs=1e-15)
     assert all(t["timestamp"] == {"sec": 3, "nsec": 4} for t in tfs)
 
 
@@ -510,3 +515,37 @@ def test_the_data_section_has_a_crc(tmp_path: Path) -> None:
     import zlib
 
     assert end.data_section_crc != 0 and end.data_section_crc == zlib.crc32(raw[: raw.rindex(b"\x0f\x04" + bytes(7))])
+
+
+def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues' rotation matrix (the test's own, independent of spjctl.geometry)."""
+    x, y, z = axis / np.linalg.norm(axis)
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * k @ k
+
+
+def _quat_matrix(r: dict[str, float]) -> np.ndarray:
+    x, y, z, w = r["x"], r["y"], r["z"], r["w"]
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def test_a_joint_of_any_origin_and_axis_turns_as_its_rotation_matrices() -> None:
+    """origin . R(axis, q) with every component non-zero, against R = Rz(yaw) Ry(pitch) Rx(roll) and
+    Rodrigues' formula built here."""
+    from spjctl.record.urdf import LinkTransforms, parse_urdf
+
+    r, p, y = 0.3, -0.7, 1.1
+    axis = np.array([0.2, -0.5, 0.8])
+    q = 0.9
+    _, joints = parse_urdf(_joint(origin=f'<origin xyz="0 0 0" rpy="{r} {p} {y}"/>',
+                                  axis=f'<axis xyz="{axis[0]} {axis[1]} {axis[2]}"/>'))
+    (tf,) = LinkTransforms(joints)({"sec": 0, "nsec": 0}, np.array([q]))
+    ex, ey, ez = np.eye(3)
+    want = _rot(ez, y) @ _rot(ey, p) @ _rot(ex, r) @ _rot(axis, q)
+    assert np.abs(_quat_matrix(tf["rotation"]) - want).max() < 1e-14
+    assert sum(v * v for v in tf["rotation"].values()) == pytest.approx(1.0, abs=1e-15)
+    _, (fixed,) = parse_urdf(_joint(kind="fixed", origin=f'<origin rpy="{r} {p} {y}"/>'))
+    (tf,) = LinkTransforms([fixed])({"sec": 0, "nsec": 0}, np.zeros(0))
+    assert np.abs(_quat_matrix(tf["rotation"]) - _rot(ez, y) @ _rot(ey, p) @ _rot(ex, r)).max() < 1e-14
