@@ -326,20 +326,30 @@ class McapRecorder:
         """The writer process's errors (disk full...), its death, the file's deletion."""
         proc = self._proc
         assert proc is not None
-        try:
-            with proc.lock:
-                proc.poll()
-        except (OSError, EOFError) as exc:
-            self._fail(f"the log writer process died (pid {proc.pid}; {error_text(exc)})")
+        if not self._writer_answers(proc):
             return
-        err = proc.errors.get(self._rid)
-        if err is not None:
-            self._fail(f"cannot write the log: {err}")
-        elif not proc.alive():
+        if not proc.alive():
             self._fail(f"the log writer process died (pid {proc.pid})")
         else:
             self._check_file()
             proc.keep_off_this_cpu()  # (the loop may have moved to another CPU)
+
+    def _writer_answers(self, proc: Any, msg: tuple | None = None) -> bool:
+        """Send ``msg`` (if any), read the writer's replies; False (the log failed) when the
+        pipe broke or the writer reported an error for this log (disk full...)."""
+        try:
+            if msg is not None:
+                proc.send(msg)
+            with proc.lock:
+                proc.poll()
+        except (OSError, EOFError) as exc:
+            self._fail(f"the log writer process died (pid {proc.pid}; {error_text(exc)})")
+            return False
+        err = proc.errors.get(self._rid)
+        if err is not None:
+            self._fail(f"cannot write the log: {err}")
+            return False
+        return True
 
     def _room(self) -> None:
         """The ring is full. Inline: encode it. Process: wait for the writer, which is behind
@@ -430,16 +440,7 @@ class McapRecorder:
             proc = self._proc
             assert proc is not None
             heads, sizes, blob = _pack(rows)
-            try:
-                proc.send(("b", self._rid, ring.count, heads, sizes, blob, tail))
-                with proc.lock:
-                    proc.poll()
-            except (OSError, EOFError) as exc:
-                self._fail(f"the log writer process died (pid {proc.pid}; {error_text(exc)})")
-                return
-            err = proc.errors.get(self._rid)
-            if err is not None:
-                self._fail(f"cannot write the log: {err}")
+            if not self._writer_answers(proc, ("b", self._rid, ring.count, heads, sizes, blob, tail)):
                 return
         self._check_file()
 
