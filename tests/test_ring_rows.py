@@ -288,31 +288,32 @@ def _messages(p: Path, topic: str) -> list[dict]:
 
 
 def test_an_inline_recorder_with_a_small_ring_logs_every_row_in_order(tmp_path: Path) -> None:
-    """7 rows through a ring of 3 (so full at exactly 3 and 6: drained, not written over), one of
-    them (k = 3: int64 q) the slow way between ring rows, one held with a new reason."""
+    """10 rows through a ring of 3: full at exactly 3 when k = 3 comes (drained, not written
+    over), one row (k = 4: int64 q) the slow way between ring rows, one held with a new reason
+    (k = 8)."""
     p = tmp_path / "small.mcap"
     rec = McapRecorder(p, load_config(None, ["record.writer=inline", "record.flush_period_s=1000"]), _info())
     rec._ring = _ring(3)
-    recs = [_rec(k) for k in range(7)]
-    recs[3].obs.q = np.array([3, 4, 5])
-    recs[5] = _rec(5, valid=False, out=False, reason="occluded")
+    recs = [_rec(k) for k in range(10)]
+    recs[4].obs.q = np.array([3, 4, 5])
+    recs[8] = _rec(8, valid=False, out=False, reason="occluded")
     for r in recs:
         rec.iteration(r)
     rec.close()
     obs = _messages(p, T_OBS)
-    assert [o["k"] for o in obs] == list(range(7))
-    assert [o["q"] for o in obs] == [[0.1 + k, 0.2 + k, 0.3 + k] for k in (0, 1, 2)] + [[3, 4, 5]] + [
-        [0.1 + k, 0.2 + k, 0.3 + k] for k in (4, 5, 6)]
-    assert [o["t"] for o in obs] == [0.5 * k for k in range(7)]
-    assert [o["reason"] for o in obs] == ["", "", "", "", "", "occluded", ""]
-    assert [o["valid"] for o in obs] == [True] * 5 + [False, True]
+    assert [o["k"] for o in obs] == list(range(10))
+    assert [o["q"] for o in obs] == [[3, 4, 5] if k == 4 else [0.1 + k, 0.2 + k, 0.3 + k] for k in range(10)]
+    assert [o["t"] for o in obs] == [0.5 * k for k in range(10)]
+    assert [o["s"] for o in obs] == [[1.0 * (k + 1), 2.0 * (k + 1), 3.0 * (k + 1), 4.0 * (k + 1)] for k in range(10)]
+    assert [o["reason"] for o in obs] == [""] * 8 + ["occluded", ""]
+    assert [o["valid"] for o in obs] == [True] * 8 + [False, True]
     cmd = _messages(p, T_CMD)
-    assert [c["qdot_cmd"] for c in cmd] == [[1.0 * k, 2.0 * k, 3.0 * k] if k != 5 else [0.0, 0.0, 0.0]
-                                             for k in range(7)]
-    assert [c["qdot_applied"] for c in cmd] == [[-1.0 * k, -2.0 * k, -3.0 * k] for k in range(7)]
+    assert [c["qdot_cmd"] for c in cmd] == [[1.0 * k, 2.0 * k, 3.0 * k] if k != 8 else [0.0, 0.0, 0.0]
+                                             for k in range(10)]
+    assert [c["qdot_applied"] for c in cmd] == [[-1.0 * k, -2.0 * k, -3.0 * k] for k in range(10)]
     ctrl = _messages(p, T_CTRL)
-    assert [c["held"] for c in ctrl] == [False] * 5 + [True, False]
-    assert ctrl[6]["sigma"] == 1 and ctrl[6]["rank"] == 3 and ctrl[6]["cond"] == 4.0
+    assert [c["held"] for c in ctrl] == [False] * 8 + [True, False]
+    assert ctrl[9]["sigma"] == 1 and ctrl[9]["rank"] == 3 and ctrl[9]["cond"] == 4.0
 
 
 def test_non_finite_values_of_a_ring_row_are_left_out_of_the_decoded_log(tmp_path: Path) -> None:
