@@ -581,3 +581,30 @@ def test_hung_command_the_watchdog_waits_for_at_most_twice_the_deadline() -> Non
     t_stop = next(t for w, t, _ in arm.journal if w == "stop")
     assert 0.4 + 0.8 - 0.02 <= t_stop - t_sent <= 0.4 + 0.8 + 0.01 + SLACK, t_stop - t_sent
     g.stop("deadline", "x")
+
+
+def test_feedback_jump_across_zero_is_seen() -> None:
+    # -0.5 rad -> +0.5 rad in 100 ms: a 1 rad jump whose end points sum to zero (a check that
+    # compared |a + b| instead of |a - b| would see nothing); joint 1's bound is 3 x 1.0 x 0.1 + tol
+    g, _, _ = make()
+    g.check_feedback(reading(0.0, [-0.5, 0.0, 0.0]), 4)
+    with pytest.raises(SafetyStop) as e:
+        g.check_feedback(reading(0.1, [0.5, 0.0, 0.0]), 4)
+    assert e.value.reason == "feedback_jump" and e.value.detail.startswith("joint 1 moved 57.30 deg"), e.value.detail
+
+
+def test_plain_lists_and_float32_arrays_are_taken_as_float64() -> None:
+    # a driver may hand Python lists or float32 arrays: the same decisions and numbers as float64
+    g, arm, _ = make(simulated=True)
+    o = Observation(0.0, [0.0, 0.1, 0.0], [[0.0, 0.0]] * 4, [1.0] * 4, None)  # type: ignore[arg-type]
+    g.check_feedback(o, 4)
+    out = g.limit([0.5, 0.25, 0.0], o)  # type: ignore[arg-type]
+    assert type(out) is np.ndarray and out.dtype == np.float64 and out.tolist() == [0.5, 0.25, 0.0]
+    out32 = g.limit(np.array([0.5, 0.25, 0.0], dtype=np.float32), o)
+    assert out32.dtype == np.float64 and out32.tolist() == [0.5, 0.25, 0.0]
+    g.send([0.5, 0.25, 0.0])  # type: ignore[arg-type]
+    sent = arm.journal[-2][2]
+    assert sent.dtype == np.float64 and sent.tolist() == [0.5, 0.25, 0.0]
+    with pytest.raises(SafetyStop) as e:  # 3 joints given as a list of 2: refused, not a traceback
+        g.check_feedback(Observation(0.02, [0.0, 0.1], np.zeros((4, 2)), np.ones(4), None), 4)  # type: ignore[arg-type]
+    assert e.value.reason == "feedback_nan"
