@@ -242,10 +242,14 @@ def test_an_exception_in_the_driver_is_error_and_propagates() -> None:
     cfg = load_config(None, [])
     d = Faulty(make_driver(cfg), boom)
     sink = Recorded()
-    with pytest.raises(RuntimeError, match="camera cable"):
+    with pytest.raises(RuntimeError, match="camera cable") as e:
         run_loop(cfg, d, sink)  # type: ignore[arg-type]
     d.close()
     assert d.stops == 1 and len(d.sent) == 2
+    # the exception carries how the Stop went: the CLI says whether the arm was stopped
+    stop = e.value.spjctl_stop  # type: ignore[attr-defined]
+    ss = sink.kinds("safety_stop")[0]
+    assert stop["stop_delivered"] is True and all(ss[k] == v for k, v in stop.items())  # the event's stop_* fields
     end = sink.kinds("end")[0]
     assert end["reason"] == "error" and end["detail"] == "RuntimeError: camera cable"
     assert [k for k, _ in sink.events if k in ("safety_stop", "end")] == ["safety_stop", "end"]
@@ -440,3 +444,38 @@ def test_without_a_true_pose_the_metrics_use_the_estimate() -> None:
     last = sink.records[-1].obs
     assert res.metrics.final_translation_mm == pytest.approx(
         float(np.linalg.norm(last.cMo[:3, 3] - np.array([0.0, 0.0, 1.0])) * 1e3), rel=1e-12)
+
+
+def test_ctrl_c_in_the_loop_stops_once_and_says_how_the_stop_went() -> None:
+    def interrupt(k: int, o: Observation) -> Observation:
+        if k == 3:
+            raise KeyboardInterrupt
+        return o
+
+    cfg = load_config(None, [])
+    d = Faulty(make_driver(cfg), interrupt)
+    sink = Recorded()
+    with pytest.raises(KeyboardInterrupt) as e:
+        run_loop(cfg, d, sink)  # type: ignore[arg-type]
+    d.close()
+    assert d.stops == 1 and len(d.sent) == 3
+    assert sink.kinds("end")[0]["reason"] == "interrupted"
+    assert e.value.spjctl_stop["stop_delivered"] is True  # type: ignore[attr-defined]
+
+
+def test_stop_confirmed_only_when_the_driver_did_not_deny_it() -> None:
+    from spjctl.loop import stop_confirmed
+
+    assert stop_confirmed(None) is True  # no Stop report (a dry run): nothing to deny
+    assert stop_confirmed({}) is True and stop_confirmed({"stop_delivered": True}) is True
+    assert stop_confirmed({"stop_delivered": False}) is False
+
+
+def test_finite_checks_every_array_given_lists_too() -> None:
+    from spjctl.loop import _finite
+
+    nan = float("nan")
+    assert _finite(None, np.array([1.0, 2.0]), [3.0]) is True
+    assert _finite(None, np.array([1.0, nan])) is False  # an absent array before a bad one
+    assert _finite(np.zeros(2), None, np.array([np.inf])) is False
+    assert _finite([1.0, nan]) is False and _finite([1.0, 2.0]) is True  # type: ignore[list-item]
