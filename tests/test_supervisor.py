@@ -608,3 +608,29 @@ def test_plain_lists_and_float32_arrays_are_taken_as_float64() -> None:
     with pytest.raises(SafetyStop) as e:  # 3 joints given as a list of 2: refused, not a traceback
         g.check_feedback(Observation(0.02, [0.0, 0.1], np.zeros((4, 2)), np.ones(4), None), 4)  # type: ignore[arg-type]
     assert e.value.reason == "feedback_nan"
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_the_margin_refusal_names_the_joint_that_enters_it_not_its_neighbours(sign: float) -> None:
+    # joint 1 stands still inside the margin (allowed), joint 2 moves away from its limit far
+    # from it, joint 3 enters the margin: the refusal names joint 3 and its limit
+    g, _, _ = make()  # a real arm: 5 deg before the +-90 deg limits
+    step = math.radians(1.0) / DT
+    with pytest.raises(SafetyStop) as e:
+        g.limit(np.array([0.0, -sign * step, sign * step]), obs([-sign * 88.0, 0.0, sign * 84.5]))
+    assert e.value.detail == (
+        f"joint 3 at {sign * 84.5:.2f} deg would enter the 5 deg margin of its limit ({sign * 90.0:.1f} deg)"
+    )
+
+
+def test_a_joint_with_a_zero_speed_limit_never_moves() -> None:
+    # a driver declaring 0 rad/s for joint 2: any command on it scales the whole command to zero
+    # (|0.1| / 0 = inf), a command without it goes out unchanged
+    import dataclasses
+
+    cfg = load_config(None, [f"loop.dt={DT}"])
+    arm, sink = Arm(None, True), Events()
+    arm.info = dataclasses.replace(arm.info, qdot_max=np.array([1.0, 0.0, 2.0]))
+    g = Supervisor(cfg, arm, sink)  # type: ignore[arg-type]
+    assert g.limit(np.array([0.0, 0.1, 0.0]), obs([0, 0, 0])).tolist() == [0.0, 0.0, 0.0]
+    assert g.limit(np.array([0.5, 0.0, 1.0]), obs([0, 0, 0])).tolist() == [0.5, 0.0, 1.0]
