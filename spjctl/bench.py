@@ -725,20 +725,20 @@ class _WriterChildren:
     safety stop's sync) without the other core's encoding competing for the CPU."""
 
     def __init__(self) -> None:
-        from spjctl.record import writer
+        from spjctl.record import process
 
-        self._w = writer
-        self._before = writer._PROC  # (this process's own writer child, kept for after the bench)
-        writer._PROC = None
-        self.real = writer._writer_process()
-        keep = writer.write_ring_rows
-        writer.write_ring_rows = lambda lw, layout, blocks, reasons: sum(len(b) for b in blocks)
-        writer._PROC = None
+        self._w = process
+        self._before = process._PROC  # (this process's own writer child, kept for after the bench)
+        process._PROC = None
+        self.real = process._writer_process()
+        keep = process.write_ring_rows
+        process.write_ring_rows = lambda lw, layout, blocks, reasons: sum(len(b) for b in blocks)
+        process._PROC = None
         try:
-            self.stub = writer._writer_process()
+            self.stub = process._writer_process()
         finally:
-            writer.write_ring_rows = keep
-        writer._PROC = self.real
+            process.write_ring_rows = keep
+        process._PROC = self.real
 
     def use(self, stub: bool) -> None:
         self._w._PROC = self.stub if stub else self.real

@@ -569,11 +569,11 @@ def test_golden_fails_on_a_damaged_golden_log(tmp_path: Path, monkeypatch: pytes
 def test_the_writer_process_does_not_keep_a_log_locked(tmp_path: Path) -> None:
     """The writer process is forked while the first log is open and locked: it must not
     inherit the lock, or that path stays refused for as long as the writer lives."""
-    from spjctl.record import writer
+    from spjctl.record import process
 
-    if writer._PROC is not None:  # a fresh fork, while a lock is held
-        writer._PROC.kill()
-        writer._PROC = None
+    if process._PROC is not None:  # a fresh fork, while a lock is held
+        process._PROC.kill()
+        process._PROC = None
     log = tmp_path / "again.mcap"
     cfg = load_config(None, ["record.writer=process"])
     for _ in range(3):

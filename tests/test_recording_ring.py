@@ -22,6 +22,7 @@ from spjctl.controller import ControlOutput
 from spjctl.driver import DriverInfo, Observation, make_driver
 from spjctl.loop import run_loop
 from spjctl.record import T_OBS, McapRecorder, read_log
+from spjctl.record import process as process_mod
 from spjctl.record import writer as writer_mod
 from spjctl.record.ring import HEADER_BYTES, RowLayout, RowRing, row_record
 from spjctl.sink import IterationRecord, RecordError
@@ -203,15 +204,15 @@ def test_hand_records_through_the_ring_and_the_slow_path_same_bytes(tmp_path: Pa
 @pytest.fixture
 def small_rings(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     """A writer process of its own whose slots hold 16 rows of the 2-joint, 4-point layout."""
-    old = writer_mod._PROC
-    writer_mod._PROC = None
-    monkeypatch.setattr(writer_mod._WriterProcess, "SLOT_BYTES", HEADER_BYTES + 8 * RowLayout(2, 4).width * 16)
+    old = process_mod._PROC
+    process_mod._PROC = None
+    monkeypatch.setattr(process_mod._WriterProcess, "SLOT_BYTES", HEADER_BYTES + 8 * RowLayout(2, 4).width * 16)
     try:
         yield
     finally:
-        if writer_mod._PROC is not None:
-            writer_mod._PROC.kill()
-        writer_mod._PROC = old
+        if process_mod._PROC is not None:
+            process_mod._PROC.kill()
+        process_mod._PROC = old
 
 
 def _step4(k: int) -> IterationRecord:
@@ -274,7 +275,7 @@ def test_a_writer_killed_while_the_loop_waits(tmp_path: Path, small_rings: None,
             rec.iteration(_step4(k))
     assert time.monotonic() - t0 < 10  # not the 30 s stall bound: death is seen at once
     rec.close()
-    writer_mod._PROC = None  # (dead; the fixture's kill is a no-op)
+    process_mod._PROC = None  # (dead; the fixture's kill is a no-op)
 
 
 def test_a_forked_childs_copy_writes_nothing(tmp_path: Path) -> None:
@@ -300,7 +301,7 @@ def test_a_forked_childs_copy_writes_nothing(tmp_path: Path) -> None:
 
 def test_more_logs_at_once_than_slots(tmp_path: Path) -> None:
     cfg = load_config(None, ["record.writer=process"])
-    n = writer_mod._WriterProcess.SLOTS + 1
+    n = process_mod._WriterProcess.SLOTS + 1
     recs = [McapRecorder(tmp_path / f"m{i}.mcap", cfg, _info()) for i in range(n)]
     try:
         kinds = [r.writer for r in recs]
@@ -343,7 +344,7 @@ def test_chunks_close_where_the_loops_wall_clock_passed_the_flush_period(tmp_pat
         assert ring.put(_step4(k), wall=100.0 + 0.3 * k) is True
     assert ring.rows[3, 11] == 100.0 + 0.9  # the wall column
     p = tmp_path / "chunks.mcap"
-    lg = writer_mod._OpenLog(writer_mod._LogWriter(p, "spjasm", {}, {}), ring, 1.0, 100.0)
+    lg = process_mod._OpenLog(writer_mod._LogWriter(p, "spjasm", {}, {}), ring, 1.0, 100.0)
     lg.catch_up(ring.count)
     assert ring.counters[1] == 10 and lg.dirty  # all freed; rows 9 not flushed yet
     lg.w.finish()

@@ -20,7 +20,7 @@ from spjctl.controller import ControlOutput
 from spjctl.driver import DriverInfo, Observation
 from spjctl.episode import run_episode
 from spjctl.record import SCHEMAS, T_CMD, T_CTRL, T_EVENT, T_OBS, T_TF, McapRecorder, read_log
-from spjctl.record import writer as recording_writer
+from spjctl.record import process as recording_process
 from spjctl.sink import IterationRecord
 
 I4 = np.eye(4)
@@ -208,4 +208,4 @@ def test_config_default_and_bad_value(tmp_path: Path) -> None:
     with McapRecorder(p, load_config(None, []), _info()):
         pass
     assert orjson.loads(read_log(p).metadata["spjctl"]["config"])["record"]["writer"] == "process"
-    assert recording_writer._PROC is not None and recording_writer._PROC.owner == os.getpid()
+    assert recording_process._PROC is not None and recording_process._PROC.owner == os.getpid()

@@ -1,7 +1,8 @@
 """MCAP recording and tolerant reading of run logs (an edge of the system).
 
 - :mod:`spjctl.record.schemas`: topics, JSON schemas, schema version;
-- :mod:`spjctl.record.writer`: encoding rows into MCAP, inline or in the writer process;
+- :mod:`spjctl.record.writer`: encoding rows into MCAP (inline, or in the writer process);
+- :mod:`spjctl.record.process`: the writer process (fork, rings, its serving loop);
 - :mod:`spjctl.record.recorder`: :class:`McapRecorder`, the loop's sink;
 - :mod:`spjctl.record.reader`: :func:`read_log` and :func:`recover`.
 """

@@ -34,6 +34,7 @@ import orjson
 from spjctl.config import RunConfig, config_to_dict
 from spjctl.driver import DriverInfo
 from spjctl.kinematics import DHChain, URDFChain, chain_to_dict
+from spjctl.record.process import _writer_process
 from spjctl.record.ring import HEADER_BYTES, RowLayout, RowRing
 from spjctl.record.schemas import SCHEMA_VERSION, T_EVENT, T_IMAGE, _dumps, _ns, clean, versions
 from spjctl.record.writer import (
@@ -43,7 +44,6 @@ from spjctl.record.writer import (
     _LogWriter,
     _pack,
     _unpack,
-    _writer_process,
     error_text,
     record_row,
     write_ring_rows,
