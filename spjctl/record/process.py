@@ -57,18 +57,21 @@ class _WriterProcess:
             fcntl.fcntl(w_ops, fcntl.F_SETPIPE_SZ, 1 << 20)
         except (ImportError, AttributeError, OSError):
             pass
+        # Every descriptor the child inherits but its pipes and stdio is closed first (worked out
+        # here: the child's own steps are invisible to coverage, and so to mutation testing).
+        inherited = _inherited(r_ops, w_ack, limit=os.sysconf("SC_OPEN_MAX"))
         pid = os.fork()
         if pid == 0:  # the child: never returns into the caller's stack
             code = 0
             try:
-                os.close(w_ops)
-                os.close(r_ack)
-                _close_inherited(r_ops, w_ack)
+                for lo, hi in inherited:
+                    os.closerange(lo, hi)
                 _serve(Connection(r_ops, writable=False), Connection(w_ack, readable=False), self.arena,
                        self.SLOT_BYTES)
             except BaseException:
-                traceback.print_exc()
                 code = 1
+                with contextlib.suppress(BaseException):  # (a stderr the fork left closed)
+                    traceback.print_exc()
             finally:
                 os._exit(code)
         os.close(r_ops)
@@ -83,6 +86,7 @@ class _WriterProcess:
         self.off_cpu: int | None = None  # the CPU the writer is kept off (keep_off_this_cpu)
         self.errors: dict[int, str] = {}  # rid -> the first error of that log
         self.acks: dict[int, str | None] = {}
+        self.clock: Clock = time.monotonic  # wait_ack's deadline (a test's own clock)
 
     def ring(self, layout: RowLayout) -> tuple[int, RowRing] | None:
         """A free slot of the arena as an empty ring of ``layout`` (None: all in use)."""
@@ -137,9 +141,9 @@ class _WriterProcess:
             timeout = 0.0
 
     def wait_ack(self, rid: int, timeout: float) -> Any:
-        deadline = time.monotonic() + timeout
+        deadline = self.clock() + timeout
         while rid not in self.acks:
-            left = deadline - time.monotonic()
+            left = deadline - self.clock()
             if left <= 0:
                 raise TimeoutError(f"the log writer process did not answer within {timeout:.0f} s")
             self.poll(left)
@@ -173,16 +177,19 @@ def _current_cpu() -> int | None:
         return None
 
 
-def _close_inherited(*keep: int) -> None:
-    """Close every descriptor the child inherited but its pipes and stdio: above all the
-    flock'ed log files of the recorders open at the fork (a lock lives as long as any holder
-    of its descriptor, so the child would lock those paths for its whole life), and the
-    parent's sockets (a simulator's, a robot's), which the child must never touch."""
+def _inherited(*keep: int, limit: int) -> list[tuple[int, int]]:
+    """The [lo, hi) ranges of descriptors a forked child closes to keep only stdio and ``keep``:
+    above all the flock'ed log files of the recorders open at the fork (a lock lives as long
+    as any holder of its descriptor, so the child would lock those paths for its whole life),
+    and the parent's sockets (a simulator's, a robot's), which the child must never touch.
+    Up to ``limit``, the descriptor limit (as CPython's subprocess does without /proc)."""
+    out = []
     lo = 3
     for fd in sorted(keep):
-        os.closerange(lo, fd)
+        out.append((lo, fd))
         lo = fd + 1
-    os.closerange(lo, 1 << 16)
+    out.append((lo, limit))
+    return out
 
 
 #: How often the writer process looks at the rings when no message wakes it (a live viewer
