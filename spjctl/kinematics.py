@@ -8,6 +8,7 @@ own frame, ViSP convention (v, w)).
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,6 +69,7 @@ class DHChain:
                 tuple((r.sign, r.offset, r.a, r.d, math.cos(r.alpha), math.sin(r.alpha)) for r in self.rows),
             ),
         )
+        object.__setattr__(self, "_memo", [None])  # the last walk's frame before the last joint (_prefix)
 
     @property
     def n(self) -> int:
@@ -110,10 +112,27 @@ class DHChain:
         return _pose_and_jacobian(*self._walk(q), self.tool)
 
     def _walk(self, q: Array) -> tuple[tuple[float, ...], tuple[float, float, float], list[tuple[float, ...]]]:
-        """Last joint frame (R row-major, p) and each joint's (z, origin), on Python floats."""
-        (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz), rows = self._consts  # type: ignore[attr-defined]
-        cols: list[tuple[float, ...]] = []
-        for (sg, off, a, d, ca, sa), qi in zip(rows, _floats(q), strict=True):
+        """Last joint frame (R row-major, p) and each joint's (z, origin), on Python floats.
+
+        When q differs from the last call's in the last joint only (roll-first mode turns the
+        roll joint alone), the walk resumes at the last joint from the frame it had there
+        (:func:`_prefix`): the same floats, since a joint's frame depends only on q before it.
+        """
+        ql = _floats(q)
+        memo = self._memo  # type: ignore[attr-defined]
+        key, hit = _prefix(memo, q, ql)
+        rows = self._consts[2]  # type: ignore[attr-defined]
+        if hit is not None:
+            (r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz), cols = hit[1], hit[2][:]
+            start = len(rows) - 1
+        else:
+            (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz), _ = self._consts  # type: ignore[attr-defined]
+            cols = []
+            start = 0
+        last = len(rows) - 1
+        for i, ((sg, off, a, d, ca, sa), qi) in enumerate(zip(rows[start:], ql[start:], strict=True), start):
+            if i == last and key is not None:
+                memo[0] = (key, (r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz), cols[:])
             cols.append((r02 * sg, r12 * sg, r22 * sg, px, py, pz))
             th = sg * qi + off
             ct, st = math.cos(th), math.sin(th)
@@ -136,6 +155,29 @@ class DHChain:
 def _floats(q: Array) -> list[float]:
     """q as Python floats (``tolist`` is the cheapest way out of an array)."""
     return q.tolist() if isinstance(q, np.ndarray) else [float(v) for v in q]
+
+
+#: A chain's last walk: (q[:-1] as float64 bytes, the frame before the last joint (R row-major
+#: then p, 12 floats), the columns of the joints before it).
+_Memo = tuple[bytes, tuple[float, ...], list[tuple[float, ...]]]
+
+
+def _prefix(memo: list[_Memo | None], q: Array, ql: list[float]) -> tuple[bytes | None, _Memo | None]:
+    """(the key of q[:-1], the last walk if its q[:-1] is this one's bit for bit, else None).
+
+    Bits, not values: 0.0 and -0.0 are equal but sin keeps the sign. The memo is read once
+    (another thread's walk replaces it whole, never changes it); key None = not a 1-D q of
+    floats (the walk then raises, or computes, as without the memo).
+    """
+    if type(q) is np.ndarray and q.ndim == 1 and q.dtype == np.float64:
+        key = q[:-1].tobytes()
+    else:
+        try:
+            key = struct.pack(f"={len(ql) - 1}d", *ql[:-1])
+        except (struct.error, TypeError):
+            return None, None
+    last = memo[0]
+    return key, (last if last is not None and last[0] == key else None)
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> Array:
@@ -199,6 +241,7 @@ class URDFChain:
         b = self.base
         base_R = tuple(float(v) for v in b[:3, :3].reshape(-1))
         object.__setattr__(self, "_base", (base_R, (float(b[0, 3]), float(b[1, 3]), float(b[2, 3]))))
+        object.__setattr__(self, "_memo", [None])  # as DHChain's (_prefix)
 
     @property
     def n(self) -> int:
@@ -238,9 +281,22 @@ class URDFChain:
         return _pose_and_jacobian(*self._walk(q), self.tool)
 
     def _walk(self, q: Array) -> tuple[tuple[float, ...], tuple[float, float, float], list[tuple[float, ...]]]:
-        (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz) = self._base  # type: ignore[attr-defined]
-        cols: list[tuple[float, ...]] = []
-        for (o, t, sg), qi in zip(self._origins, _floats(q), strict=True):  # type: ignore[attr-defined]
+        """As :meth:`DHChain._walk` (resumed at the last joint when only it moved)."""
+        ql = _floats(q)
+        memo = self._memo  # type: ignore[attr-defined]
+        key, hit = _prefix(memo, q, ql)
+        origins = self._origins  # type: ignore[attr-defined]
+        last = len(origins) - 1
+        if hit is not None:
+            (r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz), cols = hit[1], hit[2][:]
+            start = last
+        else:
+            (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz) = self._base  # type: ignore[attr-defined]
+            cols = []
+            start = 0
+        for i, ((o, t, sg), qi) in enumerate(zip(origins[start:], ql[start:], strict=True), start):
+            if i == last and key is not None:
+                memo[0] = (key, (r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz), cols[:])
             # p <- p + R t; R <- R O (the joint's frame), then R <- R Rz(s q).
             px, py, pz = (
                 px + r00 * t[0] + r01 * t[1] + r02 * t[2],
@@ -281,8 +337,11 @@ def _pose_and_jacobian(
     Column by column on Python floats (eRf's rows are fRe's columns), one array at the end:
     ~15 % cheaper than stacking base-frame columns and two matrix products (measured).
     """
-    T = np.array(((R9[0], R9[1], R9[2], p[0]), (R9[3], R9[4], R9[5], p[1]), (R9[6], R9[7], R9[8], p[2]),
-                  (0.0, 0.0, 0.0, 1.0)))
+    r0_, r1_, r2_, r3_, r4_, r5_, r6_, r7_, r8_ = R9
+    # Struct-packed into a bytearray: the same float64 array (C order, aligned, writable) at half
+    # the cost of np.array of nested sequences.
+    T = np.frombuffer(bytearray(_PACK16(r0_, r1_, r2_, p[0], r3_, r4_, r5_, p[1], r6_, r7_, r8_, p[2],
+                                        0.0, 0.0, 0.0, 1.0))).reshape(4, 4)
     fMe = T @ tool
     (a00, a01, a02, ex), (a10, a11, a12, ey), (a20, a21, a22, ez) = fMe[:3].tolist()
     # The six rows of eJe built directly (one C-ordered array, no transpose of per-column tuples).
@@ -301,7 +360,15 @@ def _pose_and_jacobian(
         r3.append(a00 * zx + a10 * zy + a20 * zz)
         r4.append(a01 * zx + a11 * zy + a21 * zz)
         r5.append(a02 * zx + a12 * zy + a22 * zz)
-    return fMe, np.array((r0, r1, r2, r3, r4, r5))
+    n = len(r0)
+    pack = _PACK_J.get(n)
+    if pack is None:
+        pack = _PACK_J[n] = struct.Struct(f"={6 * n}d").pack
+    return fMe, np.frombuffer(bytearray(pack(*r0, *r1, *r2, *r3, *r4, *r5))).reshape(6, n)
+
+
+_PACK16 = struct.Struct("=16d").pack
+_PACK_J: dict[int, Any] = {}  # n joints -> struct packing a (6, n) eJe
 
 
 def urdf_fk_and_jacobian(chain: URDFChain, q: Array) -> tuple[Array, Array, Array]:

@@ -73,19 +73,52 @@ class ArmKinematics(Protocol):
 
 def rotation_vector(R: Array) -> Array:
     """Axis x angle of a rotation matrix (the log map), robust near 0 and pi."""
-    c = max(-1.0, min(1.0, (float(np.trace(R)) - 1.0) / 2.0))
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R[:3, :3].tolist()
+    # Python floats: the same IEEE operations as np.trace (r00 + r11 + r22, in this order) and
+    # the elementwise NumPy forms, bit for bit, without NumPy's per-call overhead (IK hot loop).
+    c = max(-1.0, min(1.0, (r00 + r11 + r22 - 1.0) / 2.0))
     angle = math.acos(c)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    v0, v1, v2 = r21 - r12, r02 - r20, r10 - r01
     if angle < 1e-7:
-        return 0.5 * v
+        return np.array((0.5 * v0, 0.5 * v1, 0.5 * v2))
     if math.pi - angle < 1e-4:  # axis from the symmetric part: R = 2nn' - I near pi
+        v = np.array((v0, v1, v2))
         B = (R + np.eye(3)) / 2.0
         i = int(np.argmax(np.diag(B)))
         n = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
         if n @ v < 0.0:
             n = -n
         return angle * n
-    return angle / (2.0 * math.sin(angle)) * v
+    f = angle / (2.0 * math.sin(angle))
+    return np.array((f * v0, f * v1, f * v2))
+
+
+try:  # the gufunc behind np.linalg.solve(a, b) for a 1-D b (NumPy >= 1.25 and 2.x): same bits
+    from numpy.linalg import _umath_linalg
+
+    _SOLVE1 = _umath_linalg.solve1
+except (ImportError, AttributeError):  # pragma: no cover - other NumPy: the public function
+    _SOLVE1 = None
+
+#: The damping of the IK's least-squares step, lam^2 I (lam^2 = 1e-6), built once.
+_DAMP = 1e-6 * np.eye(6)
+
+
+def _solve(A: Array, b: Array) -> Array:
+    """np.linalg.solve(A, b) for a (6, 6) A and a (6,) b, without its wrapper's ~5 us.
+
+    The damped A = J J^T + 1e-6 I is never singular for a finite J; a non-finite result (a
+    singular or non-finite A) goes through np.linalg.solve, which raises (singular, after the
+    gufunc's RuntimeWarning) or returns NaN as before.
+    """
+    if _SOLVE1 is not None:
+        x = _SOLVE1(A, b, signature="dd->d")
+        if math.isfinite(x.dot(_ONES6)):
+            return x
+    return np.linalg.solve(A, b)
+
+
+_ONES6 = np.ones(6)
 
 
 def ik(model: ArmKinematics, q0: Array, fMe_goal: Array, iterations: int = 200, tol: float = 1e-9) -> Array | None:
@@ -101,13 +134,12 @@ def ik(model: ArmKinematics, q0: Array, fMe_goal: Array, iterations: int = 200, 
             M = model.fMe(q)
         dM = inv_h(M) @ fMe_goal  # goal in the end-effector frame
         err = np.concatenate([dM[:3, 3], rotation_vector(dM[:3, :3])])
-        if float(np.linalg.norm(err)) < tol:
+        if math.sqrt(err.dot(err)) < tol:  # = np.linalg.norm(err) (sqrt of the same dot)
             return q
         if fused is None:
             J = model.eJe(q)
-        lam2 = 1e-6
-        dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), err)
-        step = float(np.max(np.abs(dq)))
+        dq = J.T @ _solve(J @ J.T + _DAMP, err)
+        step = max(map(abs, dq.tolist()))  # = np.max(np.abs(dq)) for finite dq (a NaN ends in None either way)
         if step > 0.2:  # keep each step in the linear range
             dq *= 0.2 / step
         q = q + dq
@@ -144,6 +176,7 @@ class TieBreak:
         self.margin = math.radians(cfg.margin_deg)
         self.q: Array | None = None  # joint state of the current step (Controller.step)
         self._sw = 1.0  # sign of the camera roll per roll-joint rate, (cVe eJe)[5, j]
+        self._goal_memo: tuple[tuple[bytes, bytes], Array] | None = None  # (q, cMo) -> fMe* (_goal)
         self.reset()
 
     def reset(self) -> None:
@@ -172,9 +205,7 @@ class TieBreak:
         seed[self.joint] += d * turn / max(abs(w), 1e-9)
         end = None
         if self.kinematics is not None and cMo is not None:
-            # The goal pose of the end effector: fMc* = fMc cMo cdMo^-1, fMe* = fMc* cMe.
-            fMe_goal = self.kinematics.fMe(q) @ self.eMc @ cMo @ self.cdMo_inv @ self.cMe
-            end = ik(self.kinematics, seed, fMe_goal)
+            end = ik(self.kinematics, seed, self._goal(q, cMo))
         if end is None:  # roll joint alone
             end = seed
         with np.errstate(invalid="ignore"):  # continuous joints: inf limits
@@ -182,8 +213,18 @@ class TieBreak:
         finite = room[np.isfinite(room)]
         return (float(np.min(finite)) if finite.size else math.inf), float(room[self.joint])
 
+    def _goal(self, q: Array, cMo: Array) -> Array:
+        """The goal pose of the end effector: fMc* = fMc cMo cdMo^-1, fMe* = fMc* cMe (the same for
+        both directions of one choice: computed once)."""
+        key = (q.tobytes(), np.asarray(cMo, dtype=np.float64).tobytes())
+        if self._goal_memo is None or self._goal_memo[0] != key:
+            assert self.kinematics is not None
+            self._goal_memo = (key, self.kinematics.fMe(q) @ self.eMc @ cMo @ self.cdMo_inv @ self.cMe)
+        return self._goal_memo[1]
+
     def _choose(self, delta: float, w: float, cMo: Array | None) -> dict[float, tuple[float, Room]]:
         sw = 1.0 if w >= 0.0 else -1.0
+        self._goal_memo = None
         return {d: (turn, self._end_margin(d, turn, w, cMo)) for d, turn in self._turns(delta, sw).items()}
 
     def feasible(self, d: float) -> bool:

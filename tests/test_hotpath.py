@@ -1,0 +1,137 @@
+"""The loop's hot-path shortcuts compute exactly (bit for bit) what their plain forms compute.
+
+Issue 13.7 (a faster loop) keeps every iteration's joints and commands bit-identical: each
+shortcut here is checked against the form it replaced, on states where the shortcut could go
+wrong (signed zeros, NaN, the memo of a previous call, rotations near 0 and pi).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drivers.models import get_model
+from spjctl.geometry import rot_x, rot_y, rot_z
+from spjctl.kinematics import DHChain, URDFChain
+from spjctl.tiebreak import _solve, rotation_vector
+
+MODELS = ["viper850", "jaco2", "gen3", "gen3-6dof"]
+
+
+def _fresh(chain: DHChain | URDFChain) -> DHChain | URDFChain:
+    """The same chain with an empty memo (a full walk every call)."""
+    if isinstance(chain, DHChain):
+        return DHChain(chain.rows, chain.base, chain.tool)
+    return URDFChain(chain.joints, chain.base, chain.tool)
+
+
+def _bits(M: np.ndarray) -> bytes:
+    return np.ascontiguousarray(M).tobytes()
+
+
+def _sequence(n: int, q0: np.ndarray, rng: np.random.Generator) -> list[np.ndarray]:
+    """Joint vectors where mostly the last joint moves (roll-first mode), with signed zeros and
+    NaN in the last and in earlier joints, and jumps of every joint."""
+    out = [q0.copy()]
+    q = q0.copy()
+    for k in range(120):
+        q = q.copy()
+        r = k % 6
+        if r in (0, 1, 2):
+            q[-1] += rng.normal() * 1e-3
+        elif r == 3:
+            q[rng.integers(0, n)] = rng.choice([0.0, -0.0])
+        elif r == 4:
+            q[-1] = -0.0 if math.copysign(1.0, q[-1]) > 0 else 0.0  # the same value, the other bits
+        else:
+            q = rng.uniform(-3.0, 3.0, n)
+        out.append(q)
+    zero = np.zeros(n)
+    neg = np.full(n, -0.0)
+    last_neg = zero.copy()
+    last_neg[-1] = -0.0
+    nan_last = zero.copy()
+    nan_last[-1] = math.nan
+    return [*out, zero, last_neg, zero, neg, zero, nan_last, nan_last, zero]
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_walk_resumed_at_the_last_joint_equals_a_full_walk(name: str) -> None:
+    """The memo (the frame before the last joint) gives the full walk's floats bit for bit."""
+    model = get_model(name)
+    chain = model.chain
+    rng = np.random.default_rng(11)
+    for q in _sequence(chain.n, model.q0, rng):
+        M, J = chain.fMe_eJe(q)
+        Mr, Jr = _fresh(chain).fMe_eJe(q)
+        assert _bits(M) == _bits(Mr) and _bits(J) == _bits(Jr), q
+        # A list (no tobytes) and the same q again (the memo of an identical q) as well.
+        Ml, Jl = chain.fMe_eJe(q.tolist())
+        assert _bits(Ml) == _bits(Mr) and _bits(Jl) == _bits(Jr)
+
+
+def test_walk_of_bad_q_raises_as_without_the_memo() -> None:
+    chain = get_model("viper850").chain
+    q = get_model("viper850").q0
+    chain.fMe_eJe(q)
+    for bad in (q[:-1], np.append(q, 0.0)):  # wrong lengths: zip(strict) refuses, memo or not
+        with pytest.raises(ValueError):
+            chain.fMe_eJe(bad)
+    with pytest.raises(TypeError):  # a (6, 1) q is not a joint vector; its bytes equal q's
+        chain.fMe_eJe(q.reshape(-1, 1))
+
+
+def test_eJe_array_is_an_ordinary_float64_array() -> None:
+    """Built from packed bytes: C order, aligned (NumPy then uses BLAS on it, as before), writable."""
+    for name in MODELS:
+        model = get_model(name)
+        M, J = model.chain.fMe_eJe(model.q0)
+        for A, shape in ((M, (4, 4)), (J, (6, model.chain.n))):
+            assert A.shape == shape and A.dtype == np.float64
+            assert A.flags.c_contiguous and A.flags.aligned and A.flags.writeable
+
+
+def _rotation_vector_numpy(R: np.ndarray) -> np.ndarray:
+    """rotation_vector as written on NumPy before the float form (the reference)."""
+    c = max(-1.0, min(1.0, (float(np.trace(R)) - 1.0) / 2.0))
+    angle = math.acos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-7:
+        return 0.5 * v
+    if math.pi - angle < 1e-4:
+        B = (R + np.eye(3)) / 2.0
+        i = int(np.argmax(np.diag(B)))
+        n = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
+        if n @ v < 0.0:
+            n = -n
+        return angle * n
+    return angle / (2.0 * math.sin(angle)) * v
+
+
+def test_rotation_vector_floats_equal_the_numpy_form() -> None:
+    rng = np.random.default_rng(5)
+    Rs = [np.eye(3), rot_z(math.pi), rot_x(1e-9), rot_y(math.pi - 1e-6), rot_z(-math.pi + 1e-3)]
+    for _ in range(400):
+        a, b, c = rng.uniform(-math.pi, math.pi, 3)
+        scale = rng.choice([1.0, 1e-5, 1e-9])
+        Rs.append(rot_z(a * scale) @ rot_y(b * scale) @ rot_x(c * scale))
+        Rs.append(rot_z(math.pi - abs(a) * 1e-5) @ rot_x(b * 1e-6))
+    for R in Rs:
+        assert _bits(rotation_vector(R)) == _bits(_rotation_vector_numpy(R))
+
+
+def test_ik_solve_equals_numpy_solve() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        J = rng.normal(size=(6, rng.choice([6, 7])))
+        A = J @ J.T + 1e-6 * np.eye(6)
+        b = rng.normal(size=6)
+        assert _bits(_solve(A, b)) == _bits(np.linalg.solve(A, b))
+    # Singular (unreachable with the damping and a finite J): the same refusal as np.linalg.solve,
+    # after the gufunc's RuntimeWarning; NaN in: NaN out, as np.linalg.solve gives.
+    with pytest.raises(np.linalg.LinAlgError), pytest.warns(RuntimeWarning):
+        _solve(np.zeros((6, 6)), np.ones(6))
+    A = np.full((6, 6), math.nan)
+    assert _bits(_solve(A, np.ones(6))) == _bits(np.linalg.solve(A, np.ones(6)))
