@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import orjson
 
 from spjctl.geometry import quaternion_from_matrix
 
@@ -99,6 +100,11 @@ def parse_urdf(text: str) -> tuple[str, list[UrdfJoint]]:
     return roots[0], joints
 
 
+#: Where a transform's stamp goes in :meth:`LinkTransforms.json_rows`' text: a byte orjson never
+#: writes (it escapes control characters inside strings), replaced by the caller.
+STAMP = b"\x00"
+
+
 class LinkTransforms:
     """The pose of each joint's child link in its parent's frame at q, as FrameTransform dicts:
     ``origin . R(axis, q_j)`` for a movable joint (it turns after its origin, so its translation
@@ -106,17 +112,61 @@ class LinkTransforms:
     process: the constant parts (frame names, translations, fixed joints'
     rotations) are built once and shared; per call, one quaternion product per movable joint
     (plain floats: for 6-7 joints, NumPy's per-call overhead costs more than the arithmetic)
-    and one dict per transform."""
+    and one dict per transform. :meth:`json_rows` gives the same transforms for a block of q
+    at once as their JSON text."""
 
     def __init__(self, joints: list[UrdfJoint]) -> None:
         self._rows: list[tuple[str, str, dict[str, float], Any]] = []
+        pieces: list[bytes] = []
+        movable: list[tuple[int, float, float, float, float, float, float, float]] = []
         for j in joints:
             t = {"x": j.xyz[0], "y": j.xyz[1], "z": j.xyz[2]}
+            head = (b'{"timestamp":' + STAMP + b',"parent_frame_id":' + orjson.dumps(j.parent)
+                    + b',"child_frame_id":' + orjson.dumps(j.child) + b',"translation":' + orjson.dumps(t)
+                    + b',"rotation":').replace(b"%", b"%%")
             if j.index >= 0:
                 self._rows.append((j.parent, j.child, t, (j.index, *j.quat, *j.axis)))
+                movable.append((j.index, *j.quat, *j.axis))
+                pieces.append(head + b'{"x":%s,"y":%s,"z":%s,"w":%s}}')
             else:
                 rot = {"x": j.quat[0], "y": j.quat[1], "z": j.quat[2], "w": j.quat[3]}
                 self._rows.append((j.parent, j.child, t, rot))
+                pieces.append(head + orjson.dumps(rot).replace(b"%", b"%%") + b"}")
+        # json_rows: the transforms' text with a %s per rotation component of a movable joint,
+        # and the movable joints' constants as columns (index into q, origin quaternion, axis).
+        self._template = b",".join(pieces)
+        cols = np.array(movable, dtype=float).reshape(-1, 8).T
+        self._index = cols[0].astype(np.intp)
+        self._consts = tuple(cols[1:])
+
+    def json_rows(self, q: np.ndarray) -> list[bytes]:
+        """For each row of ``q`` (rows, dof), the text of :meth:`__call__`'s transforms as orjson
+        writes them, comma-separated (no brackets), byte for byte, with :data:`STAMP` where each
+        timestamp goes. The same arithmetic as ``__call__`` in the same order, on columns
+        (NumPy's elementwise products and sums round as Python's floats do; sin and cos are the
+        math module's, as there); the numbers formatted by one orjson call per block."""
+        n = len(q)
+        if not len(self._index):
+            return [self._template % ()] * n
+        ax, ay, az, aw, ux, uy, uz = self._consts
+        h = 0.5 * q[:, self._index]
+        hl = h.ravel().tolist()
+        s = np.array(list(map(math.sin, hl))).reshape(h.shape)
+        c = np.array(list(map(math.cos, hl))).reshape(h.shape)
+        bx, by, bz = ux * s, uy * s, uz * s
+        quat = np.stack(
+            (
+                aw * bx + ax * c + ay * bz - az * by,
+                aw * by - ax * bz + ay * c + az * bx,
+                aw * bz + ax * by - ay * bx + az * c,
+                aw * c - ax * bx - ay * by - az * bz,
+            ),
+            axis=-1,
+        )
+        toks = orjson.dumps(quat.reshape(-1), option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
+        w = 4 * len(self._index)
+        tmpl = self._template
+        return [tmpl % tuple(toks[o : o + w]) for o in range(0, n * w, w)]
 
     def __call__(self, stamp: dict[str, int], q: np.ndarray) -> list[dict[str, Any]]:
         ql = q.tolist()

@@ -9,9 +9,35 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 
 from spjctl.geometry import quaternion_from_matrix
-from spjctl.record.ring import RowLayout, block_records, finite_rows
+from spjctl.record.ring import (
+    COND,
+    DELTA,
+    ERR_INF,
+    ERR_NORM,
+    F_CMO,
+    F_CMO_TRUE,
+    F_EJE,
+    F_FMC,
+    F_FMO,
+    F_OUT,
+    F_TIE,
+    F_VALID,
+    FLAGS,
+    LAM,
+    N_SCALARS,
+    RANK,
+    REASON,
+    SIGMA,
+    K,
+    RowLayout,
+    T,
+    _mode,
+    finite_rows,
+    row_record,
+)
 from spjctl.record.schemas import (
     SCHEMAS,
     T_ANNOT,
@@ -29,7 +55,7 @@ from spjctl.record.schemas import (
     _ns,
     clean,
 )
-from spjctl.record.urdf import LinkTransforms, parse_urdf
+from spjctl.record.urdf import STAMP, LinkTransforms, parse_urdf
 
 
 def _stamp(ns: int) -> dict[str, int]:
@@ -244,6 +270,49 @@ class _Viz:
         return _dumps({"deletions": [], "entities": [entity]})
 
 
+def _camera_tf(stamp: dict[str, int], a: list[Any]) -> bytes:
+    """/tf without a URDF: world -> camera (fMc) and, when it came, world -> target (fMo)."""
+    tfs = [_tf(stamp, "world", "camera", a[8])]
+    if a[9] is not None:
+        tfs.append(_tf(stamp, "world", "target", a[9]))
+    return _dumps({"transforms": tfs})
+
+
+def _row_texts(cols: np.ndarray) -> list[bytes]:
+    """Per row of a 2-D float64 block, its numbers as orjson writes them, comma-separated
+    ("1.0,-0.5"): one orjson call for the block (it needs C order: a column slice is copied)."""
+    text = orjson.dumps(np.ascontiguousarray(cols), option=orjson.OPT_SERIALIZE_NUMPY)
+    return text[2:-2].split(b"],[")
+
+
+def _obs_templates() -> dict[int, bytes]:
+    """/spjctl/observation as :meth:`_LogWriter.row` writes it for finite rows, per combination
+    of the optional arrays present (flags): absent ones left out and listed in ``unset``."""
+    out = {}
+    for opt in (a | b | c for a in (0, F_CMO) for b in (0, F_EJE) for c in (0, F_CMO_TRUE)):
+        parts = [b'{"k":%d,"t":%s,"q":[%s],"s":[%s],"Z":[%s]']
+        if opt & F_CMO:
+            parts.append(b',"cMo":[%s]')
+        parts.append(b',"valid":%s,"reason":%s')
+        if opt & F_EJE:
+            parts.append(b',"eJe":[%s]')
+        if opt & F_CMO_TRUE:
+            parts.append(b',"cMo_true":[%s]')
+        unset = [key for key, f in zip(_OPTIONAL_OBS, (F_CMO, F_EJE, F_CMO_TRUE), strict=True) if not opt & f]
+        if unset:
+            parts.append(b',"unset":' + orjson.dumps(unset))
+        out[opt] = b"".join(parts) + b"}"
+    return out
+
+
+_OBS_OPTIONAL = F_CMO | F_EJE | F_CMO_TRUE
+_OBS_TEMPLATES = _obs_templates()
+_CMD_TEMPLATE = b'{"k":%d,"t":%s,"qdot_cmd":[%s],"qdot_applied":[%s]}'
+_TF_ROOT = (b'{"timestamp":' + STAMP + b',"parent_frame_id":"world","child_frame_id":%s,'
+            b'"translation":{"x":0.0,"y":0.0,"z":0.0},"rotation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}},')
+_RAD2DEG = 180.0 / math.pi
+
+
 class _LogWriter:
     """The file side of a recording: the MCAP file, its channels, and the one encoding of an
     iteration row into messages. It runs in the loop's process (inline writer) or in the
@@ -286,6 +355,14 @@ class _LogWriter:
         self._done = False
         self._off = 0  # added to every log time and stamp: wall-clock ns at run time 0 (real-time runs)
         self._viz = _Viz(viz or {})
+        # rows()' controller templates (the law's name in them) and its cache of reason and
+        # mode strings as JSON (reset when the reason list changes).
+        law_j = orjson.dumps(law).replace(b"%", b"%%")
+        self._ctrl_template = (b'{"k":%d,"t":%s,"law":' + law_j + b',"sigma":%d,"mode":%s,"lam":%s,"delta_deg":%s,'
+                               b'"err_norm":%s,"err_inf":%s,"cond":%s,"rank":%d,"tie_break":%s,"held":false}')
+        self._held_template = (b'{"k":%d,"t":%s,"law":' + law_j + b',"held":true,"unset":'
+                               + orjson.dumps(list(_HELD_FIELDS)) + b"}")
+        self._enc: tuple[list[str], dict[int, bytes], dict[int, bytes]] | None = None
         self._live: Any = None
         live = (viz or {}).get("live")
         if live is not None:
@@ -318,7 +395,7 @@ class _LogWriter:
     def add(self, topic: str, ns: int, payload: bytes) -> None:
         log = self._log.get(topic)
         if log is None:
-            log = self._log[topic] = self._channel(topic).base.log
+            log = self._native(topic)
         # The SDK's native log(bytes, log_time): what Channel.log calls for bytes, without its
         # Python checks (2.5 us a message, ~10 us of the writer's ~40 us an iteration).
         log(payload, ns)
@@ -410,10 +487,7 @@ class _LogWriter:
                                 "translation": viz.target[0], "rotation": viz.target[1]})
                 self.add(T_TF, ns, _dumps({"transforms": tfs}))
         elif a[8] is not None and np.isfinite(a[8]).all():  # foxglove.FrameTransform has no "unset"
-            tfs = [_tf(stamp, "world", "camera", a[8])]
-            if a[9] is not None:
-                tfs.append(_tf(stamp, "world", "target", a[9]))
-            self.add(T_TF, ns, _dumps({"transforms": tfs}))
+            self.add(T_TF, ns, _camera_tf(stamp, a))
         if viz.trails_on and viz.intr is not None:
             viz.trail(a[1])
         if image is not None:
@@ -422,6 +496,118 @@ class _LogWriter:
             if viz.intr is not None:
                 self.add(T_CALIB, ns, viz.calibration(stamp))
                 self.add(T_ANNOT, ns, viz.annotations(stamp, corners))
+
+    def rows(self, layout: RowLayout, blk: np.ndarray, reasons: list[str]) -> None:
+        """The messages of a block of ring rows, in order: byte for byte those :meth:`row` writes
+        for each (``tests/test_recording_ring.py`` compares whole files), a block at a time.
+        Each row's JSON is a fixed template with its numbers put in, and the numbers of each
+        array (q, s, ..., the link rotations of ``/tf``) are formatted for the whole block by one
+        orjson call: no dict, no per-array call, no Python float per number. Measured on the
+        180 deg held run's rows (writer alone): 27.8 us a row through :meth:`row`, 12 us
+        here, of which the SDK's four log() calls ~6.5 us. A row with a number that is not
+        finite (left out of the JSON: :func:`clean`'s work) and the log's first row (the
+        statics come first) go through :meth:`row` itself."""
+        n = len(blk)
+        if n == 0:
+            return
+        sc = blk[:, :N_SCALARS]
+        t_col, lam, delta, en, ei, cond = (sc[:, i] for i in (T, LAM, DELTA, ERR_NORM, ERR_INF, COND))
+        deg = delta * _RAD2DEG  # math.degrees: x * (180 / pi), the same double
+        finite = finite_rows(layout, blk)
+        fast = (finite & np.isfinite(np.stack((t_col, lam, deg, en, ei, cond), axis=1)).all(axis=1)).tolist()
+        finite = finite.tolist()
+        sl = layout.slices
+        # Per row: the text of each array's numbers ("1.0,2.5,..."), of the float scalars.
+        q_t, s_t, z_t, cmo_t, eje_t, cmot_t, qd_t, qa_t = (_row_texts(blk[:, sl[i]]) for i in range(8))
+        f_t = orjson.dumps(np.stack((t_col, lam, deg, en, ei, cond), axis=1), option=orjson.OPT_SERIALIZE_NUMPY)
+        f_t = f_t[2:-2].replace(b"],[", b",").split(b",")
+        ints = sc[:, [K, FLAGS, REASON, SIGMA, RANK]].astype(np.int64).tolist()
+        times = t_col.tolist()
+        viz = self._viz
+        links = viz.links
+        tf_rows = links.json_rows(blk[:, sl[0]]) if links is not None else None
+        enc = self._enc
+        if enc is None or enc[0] is not reasons:
+            enc = self._enc = (reasons, {}, {})
+        reason_j, mode_j = enc[1], enc[2]
+        obs_t, ctrl_t, held_t, cmd_t = _OBS_TEMPLATES, self._ctrl_template, self._held_template, _CMD_TEMPLATE
+        off = self._off
+        trail = viz.trails_on and viz.intr is not None
+        live = self._live is not None
+        logs = [self._log.get(tp) or self._native(tp) for tp in (T_OBS, T_CTRL, T_CMD, T_TF)]
+        log_obs, log_ctrl, log_cmd, log_tf = logs
+        target_j: bytes | None = None
+        target_of: Any = None
+        for i in range(n):
+            if not fast[i] or viz.first:
+                head, arrays = row_record(layout, blk[i], reasons)
+                self.row(head, arrays, finite[i])
+                continue
+            k, fl, rid, sigma, rank = ints[i]
+            o6 = 6 * i
+            tt = f_t[o6]
+            ns = _ns(times[i]) + off
+            rj = reason_j.get(rid)
+            if rj is None:
+                rj = reason_j[rid] = orjson.dumps(reasons[rid]).replace(b"%", b"%%")
+            opt = fl & _OBS_OPTIONAL
+            args: list[Any] = [k, tt, q_t[i], s_t[i], z_t[i]]
+            if opt & F_CMO:
+                args.append(cmo_t[i])
+            args += (b"true" if fl & F_VALID else b"false", rj)
+            if opt & F_EJE:
+                args.append(eje_t[i])
+            if opt & F_CMO_TRUE:
+                args.append(cmot_t[i])
+            obs = obs_t[opt] % tuple(args)
+            if fl & F_OUT:
+                mj = mode_j.get(sigma)
+                if mj is None:
+                    mj = mode_j[sigma] = orjson.dumps(_mode(sigma))
+                ctrl = ctrl_t % (k, tt, sigma, mj, f_t[o6 + 1], f_t[o6 + 2], f_t[o6 + 3], f_t[o6 + 4], f_t[o6 + 5],
+                                 rank, b"true" if fl & F_TIE else b"false")
+            else:
+                ctrl = held_t % (k, tt)
+            cmd = cmd_t % (k, tt, qd_t[i], qa_t[i])
+            if live:
+                self.add(T_OBS, ns, obs)
+                self.add(T_CTRL, ns, ctrl)
+                self.add(T_CMD, ns, cmd)
+            else:
+                log_obs(obs, ns)
+                log_ctrl(ctrl, ns)
+                log_cmd(cmd, ns)
+            tf: bytes | None = None
+            if tf_rows is not None:
+                sec, nsec = divmod(ns, 1_000_000_000)
+                stamp_j = b'{"sec":%d,"nsec":%d}' % (sec, nsec)
+                if fl & F_FMO:
+                    m = _tf({"sec": sec, "nsec": nsec}, "world", "target", blk[i, sl[9]])
+                    viz.target = (m["translation"], m["rotation"])
+                if viz.target is not target_of:
+                    target_of = viz.target
+                    target_j = None if target_of is None else (
+                        b',{"timestamp":' + STAMP + b',"parent_frame_id":"world","child_frame_id":"target",'
+                        b'"translation":' + orjson.dumps(target_of[0]) + b',"rotation":'
+                        + orjson.dumps(target_of[1]) + b"}")
+                body = _TF_ROOT % orjson.dumps(viz.root) + tf_rows[i]
+                if target_j is not None:
+                    body += target_j
+                tf = (b'{"transforms":[' + body + b"]}").replace(STAMP, stamp_j)
+            elif fl & F_FMC:
+                arrays = row_record(layout, blk[i], reasons)[1]
+                tf = _camera_tf(_stamp(ns), arrays)
+            if tf is not None:
+                if live:
+                    self.add(T_TF, ns, tf)
+                else:
+                    log_tf(tf, ns)
+            if trail:
+                viz.trail(blk[i, sl[1]])
+
+    def _native(self, topic: str) -> Any:
+        log = self._log[topic] = self._channel(topic).base.log
+        return log
 
     def _statics(self, ns: int, target: bool) -> None:
         """What does not change in a run, once, at its first iteration: the URDF, the camera's
@@ -573,8 +759,6 @@ def write_ring_rows(lw: _LogWriter, layout: RowLayout, blocks: list[np.ndarray],
     """Encode ring rows (one or two blocks, in order) into ``lw``; how many."""
     n = 0
     for blk in blocks:
-        for (head, arrays), finite in zip(block_records(layout, blk, reasons), finite_rows(layout, blk).tolist(),
-                                          strict=True):
-            lw.row(head, arrays, finite)
+        lw.rows(layout, blk, reasons)
         n += len(blk)
     return n
