@@ -190,7 +190,7 @@ def run_loop(
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 raise
             acc.step(out.sigma, out.err_norm, out.cond, out.qdot, applied, out.tie_break)
-            ql = obs.q.tolist() if type(obs.q) is np.ndarray else np.asarray(obs.q, dtype=np.float64).tolist()
+            ql = np.asarray(obs.q, dtype=np.float64).tolist()  # a list or any dtype: floats, as limit() took them
             j = _first_out_of_limits(ql, np.asarray(applied, dtype=np.float64).tolist(), dt, q_lo, q_hi)
             if j >= 0:
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))

@@ -130,6 +130,14 @@ class Supervisor:
         self.driver = driver
         self.sink = sink
         self.n = info.n_joints
+        for name in ("q_min", "q_max", "qdot_max"):
+            # One value per joint: the per-joint checks below zip these tables with the readings
+            # and commands, and a short table would leave a joint unchecked.
+            shape = np.shape(getattr(info, name))
+            if shape != (self.n,):
+                raise ValueError(
+                    f"driver {info.name}: info.{name} has shape {shape}, not ({self.n},) (one value per joint)"
+                )
         self.dt = cfg.loop.dt
         self.dry_run = cfg.dry_run
         sc = cfg.safety
@@ -158,8 +166,7 @@ class Supervisor:
         self.v_feedback = np.asarray(info.qdot_max, dtype=np.float64)
         self.feedback_factor = sc.feedback_speed_factor
         self.feedback_tol = math.radians(sc.feedback_tolerance_deg)
-        self._q_prev: Array | None = None
-        self._ql_prev: list[float] | None = None  # _q_prev as floats
+        self._ql_prev: list[float] | None = None  # the previous reading, as floats
         self._t_prev = 0.0
         # The per-iteration checks run on Python floats: the limits and commands as lists too.
         self._vf_l: list[float] = self.v_feedback.tolist()
@@ -183,7 +190,6 @@ class Supervisor:
         self._lock = threading.Lock()
         self._moving = False  # the last command sent was non-zero
         self._last_send = 0.0
-        self._in_flight = False
         self._trip: tuple[str, str] | None = None  # set by the watchdog
         self._stop_sent = False
         self._stop_result: dict[str, Any] = {}
@@ -233,7 +239,7 @@ class Supervisor:
                 for a, b, v, c, d in zip(ql, qp, self._vf_l, self._prev_l, self._v_prev_l, strict=True):
                     if abs(a - b) > f * max(v, max(abs(c), abs(d))) * span + tol:
                         self._feedback_fault(q, obs)
-        self._q_prev, self._ql_prev, self._t_prev = q, ql, t
+        self._ql_prev, self._t_prev = ql, t
         self._v_prev_l = self._prev_l  # lists are never changed in place: no copy needed
         if obs.valid and obs.s is not None:
             s = obs.s if type(obs.s) is np.ndarray else np.asarray(obs.s)
@@ -278,7 +284,8 @@ class Supervisor:
         if type(qdot) is not np.ndarray or qdot.dtype != np.float64:
             qdot = np.asarray(qdot, dtype=np.float64)
         ql = qdot.ravel().tolist()
-        q = obs.q if type(obs.q) is np.ndarray else np.asarray(obs.q, dtype=np.float64)
+        # float64 like the command (a reading with a None in an object array is then NaN, refused below)
+        q = obs.q if type(obs.q) is np.ndarray and obs.q.dtype == np.float64 else np.asarray(obs.q, dtype=np.float64)
         qo = q.ravel().tolist()
         if not (all(map(math.isfinite, ql)) and all(map(math.isfinite, qo))):
             raise SafetyStop("nan", "non-finite command or joint position")
@@ -331,6 +338,8 @@ class Supervisor:
         """Send a command that went through :meth:`limit` (or a zero hold)."""
         if type(qdot) is not np.ndarray or qdot.dtype != np.float64:
             qdot = np.asarray(qdot, dtype=np.float64)
+        if qdot.shape != (self.n,):  # never to the arm, nor into the feedback check's commands in effect
+            raise ValueError(f"a command of shape {qdot.shape} for an arm of {self.n} joints")
         self._check("before sending a command")
         if self.dry_run:
             self.prev, self._prev_l = qdot, qdot.tolist()
@@ -339,12 +348,10 @@ class Supervisor:
             with self._lock:
                 if self._trip is not None or self._stop_sent:
                     raise SafetyStop(*(self._trip or ("deadline", "the arm was already stopped")))
-                self._in_flight = True
             try:
                 self.driver.write(qdot)
             finally:
                 with self._lock:
-                    self._in_flight = False
                     tripped = self._trip is not None
                     raced = self._stop_raced
                     if not tripped:

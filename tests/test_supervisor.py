@@ -634,3 +634,118 @@ def test_a_joint_with_a_zero_speed_limit_never_moves() -> None:
     g = Supervisor(cfg, arm, sink)  # type: ignore[arg-type]
     assert g.limit(np.array([0.0, 0.1, 0.0]), obs([0, 0, 0])).tolist() == [0.0, 0.0, 0.0]
     assert g.limit(np.array([0.5, 0.0, 1.0]), obs([0, 0, 0])).tolist() == [0.5, 0.0, 1.0]
+
+
+# -- what the mutation run (tools/mutation.py safety) found unguarded -------------------------------------
+def _arm_with(**info: Any) -> Arm:
+    import dataclasses
+
+    arm = Arm(None, True)
+    arm.info = dataclasses.replace(arm.info, **info)
+    return arm
+
+
+@pytest.mark.parametrize("name", ["q_min", "q_max", "qdot_max"])
+@pytest.mark.parametrize("value", [np.zeros(2), np.zeros(4), np.float64(1.0), np.zeros((1, 3))], ids=str)
+def test_a_driver_table_without_one_value_per_joint_is_refused(name: str, value: np.ndarray) -> None:
+    # the per-joint checks zip these tables with the readings: a short one would leave a joint unchecked
+    cfg = load_config(None, [f"loop.dt={DT}"])
+    with pytest.raises(ValueError) as e:
+        Supervisor(cfg, _arm_with(**{name: value}), Events())  # type: ignore[arg-type]
+    assert str(e.value) == f"driver stub: info.{name} has shape {value.shape}, not (3,) (one value per joint)"
+
+
+def test_a_reading_with_a_missing_value_is_refused_as_non_finite() -> None:
+    # a driver that builds its reading from values one of which is missing: an object array holding
+    # None, taken as float64 (None -> NaN), so a named refusal and not a TypeError from the checks
+    g, arm, _ = make()
+    missing = Observation(0.0, np.array([0.0, None, 0.0], dtype=object), np.zeros((4, 2)), np.ones(4), None)
+    with pytest.raises(SafetyStop) as e:
+        g.check_feedback(missing, 4)
+    assert e.value.reason == "feedback_nan"
+    assert e.value.detail == "joint feedback [ 0. nan  0.] (expected 3 finite values)"
+    with pytest.raises(SafetyStop) as e:
+        g.limit(np.zeros(3), missing)
+    assert (e.value.reason, e.value.detail) == ("nan", "non-finite command or joint position")
+    assert arm.calls() == []
+
+
+def test_send_hands_the_driver_float64_whatever_it_is_given() -> None:
+    # an integer zero hold (np.zeros(n, int)) reaches the driver as float64 zeros, like every command
+    g, arm, _ = make()
+    g.send(np.zeros(3, dtype=np.int64))
+    g.send(np.array([1, 0, 0], dtype=np.int32))
+    sent = [v for w, _, v in arm.journal if w == "write"]
+    assert [v.dtype for v in sent] == [np.float64, np.float64]
+    assert [v.tolist() for v in sent] == [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+    assert g.prev.dtype == np.float64 and g.prev.tolist() == [1.0, 0.0, 0.0]
+
+
+def test_feedback_jump_names_the_joint_past_its_allowance_not_one_within_it() -> None:
+    # allowances over one dt (3 x v x 20 ms + 0.5 deg): joint 2 0.03 + 0.00873 = 0.03873 rad,
+    # joint 3 0.12 + 0.00873 = 0.12873 rad. Joint 3 moves 0.13 rad (1 % past), joint 2 0.035
+    # (within: 90 % of its allowance, though 165 % of 3 x v x dt without the tolerance).
+    g, _, _ = make()
+    g.check_feedback(reading(0.0, [0.0, 0.0, 0.0]), 4)
+    with pytest.raises(SafetyStop) as e:
+        g.check_feedback(reading(DT, [0.0, 0.035, 0.13]), 4)
+    assert e.value.reason == "feedback_jump"
+    # 0.13 rad = 7.45 deg, 0.13 / 0.02 = 6.5 rad/s
+    assert e.value.detail == "joint 3 moved 7.45 deg in 20 ms (6.5 rad/s; plausible at most 3 x 2 rad/s + 0.5 deg)"
+
+
+def test_feedback_jump_with_no_tolerance_names_the_moving_joint_not_a_locked_one() -> None:
+    # joint 1 is locked (speed limit 0) and still: its allowance is 0 and its move 0, which is not a
+    # jump (0 > 0 is false); joint 2 jumps. The refusal names joint 2.
+    cfg = load_config(None, [f"loop.dt={DT}", "safety.feedback_tolerance_deg=0"])
+    g = Supervisor(cfg, _arm_with(qdot_max=np.array([0.0, 0.5, 2.0])), Events())  # type: ignore[arg-type]
+    g.check_feedback(reading(0.0, [0.0, 0.0, 0.0]), 4)
+    g.check_feedback(reading(DT, [0.0, 0.02, 0.0]), 4)  # joint 2 within 3 x 0.5 x 0.02 = 0.03 rad
+    with pytest.raises(SafetyStop) as e:
+        g.check_feedback(reading(2 * DT, [0.0, 0.06, 0.0]), 4)  # 0.04 rad: past it
+    assert e.value.detail == "joint 2 moved 2.29 deg in 20 ms (2 rad/s; plausible at most 3 x 0.5 rad/s + 0 deg)"
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_the_margin_refusal_does_not_name_a_joint_that_lands_exactly_on_its_limit(sign: float) -> None:
+    # no margin (a simulator): joint 1 stands exactly on its limit and is nudged towards it, so
+    # q + qdot dt == q == the limit (allowed: not beyond it); joint 3 crosses. The refusal names joint 3.
+    g, _, _ = make(simulated=True)
+    step = math.radians(1.0) / DT
+    q = [sign * 90.0, 0.0, sign * 89.5]
+    np.testing.assert_array_equal(g.limit(np.array([sign * 1e-300, 0.0, 0.0]), obs(q)), [sign * 1e-300, 0.0, 0.0])
+    with pytest.raises(SafetyStop) as e:
+        g.limit(np.array([sign * 1e-300, 0.0, sign * step]), obs(q))
+    assert e.value.detail == (
+        f"joint 3 at {sign * 89.5:.2f} deg would enter the 0 deg margin of its limit ({sign * 90.0:.1f} deg)"
+    )
+
+
+@pytest.mark.parametrize("sets", [["robot.saturate=false"], []], ids=["unlimited-simulator", "real-arm"])
+@pytest.mark.parametrize("n", [2, 4])
+def test_a_command_for_another_joint_count_never_comes_out_of_limit(sets: list[str], n: int) -> None:
+    g, arm, _ = make(*sets, simulated=bool(sets))
+    assert (g.vmax is None) == bool(sets)
+    with pytest.raises(ValueError):  # 5 rad/s: beyond every joint's limit, yet not counted as scaled
+        g.limit(np.full(n, 5.0), obs([0, 0, 0]))
+    assert (g.scaled_speed, g.scaled_accel) == (0, 0)
+    for dry in (False, True):
+        g.dry_run = dry
+        with pytest.raises(ValueError) as e:
+            g.send(np.zeros(n))
+        assert str(e.value) == f"a command of shape ({n},) for an arm of 3 joints"
+    assert arm.calls() == [] and g.commands_sent == 0 and g.prev.tolist() == [0.0, 0.0, 0.0]
+    g.check_feedback(reading(0.0, [0.0, 0.0, 0.0]), 4)  # the commands in effect are still the 3 zeros
+    g.check_feedback(reading(DT, [0.0, 0.0, 0.0]), 4)
+
+
+def test_a_reading_exactly_on_the_allowance_of_the_command_in_effect_is_plausible() -> None:
+    # joint 3 runs at 4 rad/s (twice its limit: an unsaturated simulator); 100 ms later it has moved
+    # exactly 3 x 4 x 0.1 + 0.5 deg (the check's own float operations): on the bound, not past it
+    g, _, _ = make("robot.saturate=false", simulated=True)
+    g.check_feedback(reading(0.0, [0.0, 0.0, 0.0]), 4)
+    g.send(np.array([0.0, 0.0, 4.0]))
+    g.check_feedback(reading(0.1, [0.0, 0.0, 3.0 * 4.0 * 0.1 + TOL]), 4)
+    with pytest.raises(SafetyStop) as e:  # one ulp more, 100 ms later again: past it
+        g.check_feedback(reading(0.2, [0.0, 0.0, 2 * (3.0 * 4.0 * 0.1 + TOL) * (1 + 1e-15)]), 4)
+    assert e.value.reason == "feedback_jump" and e.value.detail.startswith("joint 3 moved")

@@ -44,8 +44,11 @@ EQUIVALENT = Path(__file__).with_name("mutation_equivalent.toml")
 #: The tests are the few files that exercise the module; mutmut narrows each mutant to the
 #: tests that executed its function.
 MODULES: dict[str, tuple[list[str], list[str]]] = {
-    "loop": (["spjctl/loop.py"], ["tests/test_loop.py", "tests/test_servo.py", "tests/test_safety.py"]),
-    "safety": (["spjctl/safety.py"], ["tests/test_safety.py", "tests/test_supervisor.py"]),
+    "loop": (
+        ["spjctl/loop.py"],
+        ["tests/test_loop.py", "tests/test_servo.py", "tests/test_safety.py", "tests/test_loop_floats.py"],
+    ),
+    "safety": (["spjctl/safety.py"], ["tests/test_safety.py", "tests/test_supervisor.py", "tests/test_loop_floats.py"]),
     "controller": (
         ["spjctl/controller.py"], ["tests/test_laws.py", "tests/test_controller.py", "tests/test_fastpath.py"]
     ),
