@@ -11,6 +11,7 @@ image points, as a real pipeline would.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -70,6 +71,7 @@ PNP_ORDER = {
 #: IPPE_SQUARE takes the square's corners as (-h, h), (h, h), (h, -h), (-h, -h): the target's
 #: order (spjctl.target.square_points: (-h, -h), (h, -h), (h, h), (-h, h)) reversed.
 SQUARE_ORDER = [3, 2, 1, 0]
+_SQUARE_INDEX = np.array(SQUARE_ORDER)  # for ndarray.take (a fancy index with a list costs ~1 us more)
 
 
 def is_square_target(points_o: Array) -> bool:
@@ -115,7 +117,16 @@ def _reprojection_px(
     return math.sqrt(worst)
 
 
-_LAST_ROW = [0.0, 0.0, 0.0, 1.0]
+_PACK16 = struct.Struct("=16d").pack
+
+
+def _pose_matrix(r9: list[float], t: list[float]) -> Array:
+    """= homogeneous(R, t): the same float64 numbers, packed into one writable array (a third of
+    the cost of np.array of nested lists)."""
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = r9
+    tx, ty, tz = t
+    packed = _PACK16(r0, r1, r2, tx, r3, r4, r5, ty, r6, r7, r8, tz, 0.0, 0.0, 0.0, 1.0)
+    return np.frombuffer(bytearray(packed)).reshape(4, 4)
 
 
 def solve_pnp(
@@ -189,7 +200,7 @@ class PoseSolver:
         for flag in self.order:
             try:
                 if flag == cv2.SOLVEPNP_IPPE_SQUARE:
-                    ok, rvec, tvec = cv2.solvePnP(self.obj_sq, img[SQUARE_ORDER], K, dist, flags=flag)
+                    ok, rvec, tvec = cv2.solvePnP(self.obj_sq, img.take(_SQUARE_INDEX, 0), K, dist, flags=flag)
                 else:
                     ok, rvec, tvec = cv2.solvePnP(self.obj, img, K, dist, flags=flag)
             except cv2.error:  # degenerate points (all equal, collinear): this solver cannot
@@ -201,14 +212,12 @@ class PoseSolver:
             if not math.isfinite(a + b + c + t[0] + t[1] + t[2]):
                 continue
             R, _ = cv2.Rodrigues(rvec)
-            r = R.tolist()
-            # = homogeneous(R, t) (the same numbers, one array instead of eye + two slice copies)
-            cMo = np.array([[*r[0], t[0]], [*r[1], t[1]], [*r[2], t[2]], _LAST_ROW])
+            r9 = R.ravel().tolist()
             if self.plain:
-                err = _reprojection_px([*r[0], *r[1], *r[2]], t, self.pts, uvl, self.Kl)
-            else:
-                err = reprojection_error(self.obj, img, K, cMo, dist)
-            if err <= self.max_reproj_px:
+                err = _reprojection_px(r9, t, self.pts, uvl, self.Kl)
+                if err <= self.max_reproj_px:
+                    return _pose_matrix(r9, t)
+            elif reprojection_error(self.obj, img, K, cMo := _pose_matrix(r9, t), dist) <= self.max_reproj_px:
                 return cMo
         return None
 

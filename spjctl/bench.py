@@ -411,14 +411,16 @@ def episode(kind):
             sink = Hash()
         gc.collect()
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         res = run_loop(cfg, drv, sink)
+        c1 = time.thread_time()
         t1 = time.perf_counter()
     finally:
         if sink is not None and hasattr(sink, "close"):
             sink.close()
         drv.close()
     n = res.metrics.iterations
-    out = {"s_per_it": (t1 - t0) / n, "iterations": n, "reason": res.reason}
+    out = {"s_per_it": (t1 - t0) / n, "cpu_per_it": (c1 - c0) / n, "iterations": n, "reason": res.reason}
     if kind == "fp":
         out["fingerprint"] = sink.h.hexdigest()
         out["fingerprint_commands"] = sink.c.hexdigest()
@@ -554,7 +556,9 @@ def paired_loop(rev: str, repeat: int) -> dict[str, Any]:
         for side, path in sides.items():
             workers[side] = _LoopWorker(path, "--against " + rev if side == "before" else "this tree")
         fps = {side: w.ask("fp") for side, w in workers.items()}
-        vals: dict[str, dict[str, list[float]]] = {k: {"null": [], "rec": []} for k in sides}
+        vals: dict[str, dict[str, list[float]]] = {
+            k: {"null": [], "rec": [], "null_cpu": [], "rec_cpu": []} for k in sides
+        }
         for kind in ("null", "rec"):
             for w in workers.values():
                 w.ask(kind)  # warm-up (imports, caches, the writer process)
@@ -562,12 +566,18 @@ def paired_loop(rev: str, repeat: int) -> dict[str, Any]:
             order = ("after", "before") if i % 2 == 0 else ("before", "after")
             for kind in ("null", "rec"):
                 for side in order if kind == "null" else order[::-1]:
-                    vals[side][kind].append(workers[side].ask(kind)["s_per_it"])
+                    got = workers[side].ask(kind)
+                    vals[side][kind].append(got["s_per_it"])
+                    vals[side][kind + "_cpu"].append(got["cpu_per_it"])
     finally:
         for w in workers.values():
             w.close()
     out: dict[str, Any] = {"against": rev, "against_commit": sha, "repeats": repeat}
-    for kind, key in (("null", "iteration"), ("rec", "iteration_recording")):
+    # The loop thread's own CPU time (time.thread_time) beside the wall clock: what the loop costs
+    # without the time other processes on the shared cores take from it (the writer process's
+    # CPU, on the other core, is not in it).
+    for kind, key in (("null", "iteration"), ("rec", "iteration_recording"),
+                      ("null_cpu", "iteration_cpu"), ("rec_cpu", "iteration_recording_cpu")):
         a, b = vals["after"][kind], vals["before"][kind]
         out[f"{key}_us"] = statistics.median(a) * 1e6
         out[f"{key}_min_us"] = min(a) * 1e6
@@ -1156,6 +1166,10 @@ def render(result: dict[str, Any]) -> list[Any]:
                          f"(× {lp[f'{key}_ratio']:.2f})")
             t.add_row(f"loop iteration, analytic camera, {what} (180° run / iterations)", value,
                       f"≤ {goal:g} µs {_mark(now <= goal)}")
+            if f"{key}_cpu_us" in lp:
+                t.add_row(f"  loop thread's CPU time per iteration, {what}",
+                          f"{lp[f'{key}_cpu_us']:.0f} µs vs {lp[f'{key}_cpu_before_us']:.0f} µs "
+                          f"(× {lp[f'{key}_cpu_ratio']:.2f})", "")
         if "same_numbers" in lp:
             def word(same: bool | None) -> str:
                 return "-" if same is None else "[green]bit-identical[/]" if same else "[yellow]differ[/]"

@@ -29,7 +29,7 @@ def test_against_a_bad_revision_is_one_line_exit_2() -> None:
 
 def test_paired_loop_against_head() -> None:
     out = bench.paired_loop("HEAD", 3)
-    for key in ("iteration", "iteration_recording"):
+    for key in ("iteration", "iteration_recording", "iteration_cpu", "iteration_recording_cpu"):
         assert out[f"{key}_us"] > 0 and out[f"{key}_before_us"] > 0 and out[f"{key}_ratio"] > 0
         assert out[f"{key}_min_us"] <= out[f"{key}_us"]
     assert out["iterations_per_episode"] > 100 and out["iterations_per_episode_before"] > 100

@@ -135,3 +135,64 @@ def test_ik_solve_equals_numpy_solve() -> None:
         _solve(np.zeros((6, 6)), np.ones(6))
     A = np.full((6, 6), math.nan)
     assert _bits(_solve(A, np.ones(6))) == _bits(np.linalg.solve(A, np.ones(6)))
+
+
+def _pose_reference(solver, img: np.ndarray) -> np.ndarray | None:
+    """PoseSolver.__call__ as written before the packed pose matrix and ndarray.take (the reference)."""
+    import cv2
+
+    from drivers.cameras import SQUARE_ORDER, _reprojection_px
+    from spjctl.geometry import homogeneous
+
+    uvl = img.tolist()
+    if not math.isfinite(sum(u + v for u, v in uvl)):
+        return None
+    for flag in solver.order:
+        try:
+            if flag == cv2.SOLVEPNP_IPPE_SQUARE:
+                ok, rvec, tvec = cv2.solvePnP(solver.obj_sq, img[SQUARE_ORDER], solver.K, None, flags=flag)
+            else:
+                ok, rvec, tvec = cv2.solvePnP(solver.obj, img, solver.K, None, flags=flag)
+        except cv2.error:
+            continue
+        if not ok or not np.all(np.isfinite(rvec)) or not np.all(np.isfinite(tvec)):
+            continue
+        R, _ = cv2.Rodrigues(rvec)
+        cMo = homogeneous(R, tvec.ravel())
+        err = _reprojection_px(R.reshape(-1).tolist(), tvec.ravel().tolist(), solver.pts, uvl, solver.Kl)
+        if err <= solver.max_reproj_px:
+            return cMo
+    return None
+
+
+@pytest.mark.parametrize("method", ["ippe_square", "ippe", "sqpnp"])
+def test_pose_solver_equals_its_former_form(method: str) -> None:
+    """The pose estimate (IPPE_SQUARE's corner order by take, cMo packed from floats) has the
+    former form's bits, on exact and noisy views around 180 deg and on views no solver explains."""
+    from drivers.cameras import PoseSolver
+    from spjctl.config import ScenarioConfig
+    from spjctl.target import initial_pose, project, square_points
+
+    pts = square_points(0.05)
+    K = np.array([[868.0, 0.0, 320.0], [0.0, 868.0, 240.0], [0.0, 0.0, 1.0]])
+    solver = PoseSolver(pts, K, None, method)
+    cdMo = np.eye(4)
+    cdMo[2, 3] = 0.5
+    rng = np.random.default_rng(2)
+    got_none = got_pose = 0
+    for roll in (180.0, 179.9999, -179.5, 140.0, 90.0, 0.0):
+        for tilt in (0.0, 5.0, -12.0):
+            cMo = initial_pose(ScenarioConfig(roll_deg=roll, tilt_deg=tilt), cdMo)
+            s, _ = project(cMo, pts)
+            uv = s * (868.0, 868.0) + (320.0, 240.0)
+            for noisy in (uv, uv + rng.normal(0.0, 0.5, uv.shape), uv + rng.normal(0.0, 40.0, uv.shape)):
+                a, b = solver(noisy), _pose_reference(solver, noisy)
+                assert (a is None) == (b is None)
+                if a is not None:
+                    got_pose += 1
+                    assert _bits(a) == _bits(b) and a.flags.writeable and a.flags.c_contiguous
+                else:
+                    got_none += 1
+    bad = np.array([[1.0, 2.0], [math.nan, 3.0], [4.0, 5.0], [6.0, 7.0]])
+    assert solver(bad) is None and _pose_reference(solver, bad) is None
+    assert got_pose > 0 and got_none > 0
