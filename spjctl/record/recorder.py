@@ -218,7 +218,7 @@ class McapRecorder:
         self._slot: int | None = None
         self._reasons = [""]  # the inline writer's reason ids (the writer process keeps its own)
         try:
-            self._proc = _writer_process() if getattr(cfg.record, "writer", "inline") == "process" else None
+            self._proc = _writer_process() if cfg.record.writer == "process" else None
             got = None if self._proc is None else self._proc.ring(layout)
             if got is None:  # no child here, or every slot of its arena in use: write inline
                 self._proc = None
@@ -241,15 +241,16 @@ class McapRecorder:
                     if self._failed is not None:
                         raise LiveServerError(self._failed)
         except BaseException:
-            if self._proc is not None and self._slot is not None and self._failed is None:
-                self._proc.give_back(self._slot)  # never sent, or the live server refused: unused
+            if self._proc is not None and self._slot is not None:
+                # Never sent, or the writer refused the log (the live server did not start; it
+                # keeps no log for it) or was killed for not answering: the slot is unused.
+                self._proc.give_back(self._slot)
             self._release()
             raise
         self._wall_clock = wall_clock
-        self._last_flush = time.monotonic()
         self._t = 0.0
         self._t_sent: float | None = None  # run time of the last check (first iteration's at first)
-        self._w_sent = self._last_flush  # wall time of the last check
+        self._w_sent = time.monotonic()  # wall time of the last check
         self._send_period = self.flush_period / 2
         if live is not None:  # a viewer sees the run LIVE_PERIOD_S after it happens, at most
             self._send_period = min(self._send_period, self.LIVE_PERIOD_S)
@@ -316,7 +317,6 @@ class McapRecorder:
         wall clock whether it lives (system calls that cost more than a row's copy)."""
         if self._lw is not None:
             self._drain(("f",))
-            self._last_flush = now
         elif wall or self._ring.failed():
             self._check()
         else:
@@ -460,7 +460,6 @@ class McapRecorder:
             self._drain(op, ("f",))
             if self._proc is not None:
                 self._sync()  # on disk when this returns, as with the inline writer
-            self._last_flush = time.monotonic()
         else:
             self._drain(op)  # queued iterations first: the file stays in time order
 

@@ -84,9 +84,9 @@ def _tfq(stamp: dict[str, int], parent: str, child: str, xyz: Any, quat: Any) ->
     }
 
 
-def _flat(a: np.ndarray | None) -> Any:
+def _flat(a: np.ndarray) -> np.ndarray:
     # ravel() is a view of a contiguous array and a copy otherwise: orjson needs C order.
-    return None if a is None else a.ravel()
+    return a.ravel()
 
 
 def _jpeg(gray: np.ndarray) -> bytes | None:
@@ -755,10 +755,7 @@ def record_row(rec: Any, ring: Any, image_every: int) -> tuple[tuple[Any, ...], 
     return head, (obs.q, obs.s, obs.Z, obs.cMo, rec.eJe, obs.cMo_true, qdot, rec.applied, fMc, fMo)
 
 
-def write_ring_rows(lw: _LogWriter, layout: RowLayout, blocks: list[np.ndarray], reasons: list[str]) -> int:
-    """Encode ring rows (one or two blocks, in order) into ``lw``; how many."""
-    n = 0
+def write_ring_rows(lw: _LogWriter, layout: RowLayout, blocks: list[np.ndarray], reasons: list[str]) -> None:
+    """Encode ring rows (one or two blocks, in order) into ``lw``."""
     for blk in blocks:
         lw.rows(layout, blk, reasons)
-        n += len(blk)
-    return n
