@@ -123,6 +123,19 @@ def test_a_trail_point_per_half_pixel_of_motion_in_x_or_y_and_none_for_a_lost_fr
             assert all(math.isfinite(v["x"]) and math.isfinite(v["y"]) for v in q["points"])
 
 
+def test_trails_start_at_the_first_frame_that_sees_the_features(tmp_path: Path) -> None:
+    p = tmp_path / "late.mcap"
+    dx = 1.0 / PX  # one pixel
+    later = np.array(S_STAR)
+    later[2, 0] += dx
+    with McapRecorder(p, _cfg(), _info()) as rec:
+        rec.iteration(_rec(0, 0.0, np.full((4, 2), np.nan), image=True, valid=False))  # nothing seen yet
+        rec.iteration(_rec(1, 0.125, S_STAR, image=True))
+        rec.iteration(_rec(2, 0.25, later, image=True))
+    ann = [m for _, m in _by_topic(p)["/camera/annotations"]]
+    assert [_trails(a) for a in ann] == [[], [], [[_px(*S_STAR[2]), _px(S_STAR[2][0] + dx, S_STAR[2][1])]]]
+
+
 def test_a_frame_without_detected_corners_has_no_texts_and_no_red_points(tmp_path: Path) -> None:
     p = tmp_path / "nocorners.mcap"
     with McapRecorder(p, _cfg(), _info()) as rec:

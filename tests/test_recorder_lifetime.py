@@ -478,3 +478,24 @@ def test_live_inline(tmp_path: Path) -> None:
             os._exit(code)
     _, status = os.waitpid(pid, 0)
     assert os.waitstatus_to_exitcode(status) == 0, report.read_text() if report.exists() else status
+
+
+def test_nothing_is_recorded_after_close_not_even_into_the_next_logs_ring(tmp_path: Path) -> None:
+    """A closed recorder's ring slot goes to the next recorder of the process: a late iteration of
+    the closed one must not land in that log (it raises, once; a late event or frame is dropped)."""
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    ra = McapRecorder(a, _cfg("process"), _info())
+    ra.iteration(_rec(0, 0.0))
+    ra.close()
+    rb = McapRecorder(b, _cfg("process"), _info())
+    rb.iteration(_rec(10, 0.0))
+    with pytest.raises(RecordError, match=r"a\.mcap: the log is closed: nothing more can be recorded in it"):
+        ra.iteration(_rec(99, 0.5))
+    ra.iteration(_rec(98, 0.5))  # said once
+    ra.event(0.5, "end", {"reason": "late"})
+    ra.image(0.5, np.zeros((4, 4), dtype=np.uint8))
+    ra.close()
+    rb.iteration(_rec(11, 0.5))
+    rb.close()
+    assert _ks(a) == [0] and read_log(a).topic("/spjctl/events") == []
+    assert _ks(b) == [10, 11] and read_log(b).topic("/spjctl/events") == []

@@ -274,6 +274,8 @@ class McapRecorder:
         frame to log, another dtype) goes the slow way, in order. Every half
         ``record.flush_period_s`` of wall or run time the writer's health is checked.
         Raises :class:`RecordError` (once) when the log cannot be written."""
+        if self._closed:
+            self._after_close()
         if self._failed is not None:
             self._raise_once()
             return
@@ -359,15 +361,14 @@ class McapRecorder:
         if self._lw is not None:
             self._drain()
             return
-        last, since = ring.freed, time.monotonic()
+        since = time.monotonic()
+        # Any row the writer frees ends the wait (the ring is never fuller than full): every
+        # round of this loop is one without progress.
         while ring.full():
             self._check()
             if self._failed is not None:
                 return
-            now = time.monotonic()
-            if ring.freed != last:
-                last, since = ring.freed, now
-            elif now - since >= self.RING_STALL_S:
+            if time.monotonic() - since >= self.RING_STALL_S:
                 self._fail(
                     f"the log writer process (pid {self._proc.pid}) wrote nothing for {self.RING_STALL_S:g} s "  # type: ignore[union-attr]
                     f"with its ring of {ring.capacity} rows full"
@@ -400,6 +401,11 @@ class McapRecorder:
         if not self._raised:
             self._raised = True
             raise RecordError(self._failed)
+
+    def _after_close(self) -> None:
+        """Nothing is recorded after close(): the file is final, and the writer process's ring
+        slot may be another recorder's by now."""
+        self._fail("the log is closed: nothing more can be recorded in it")
 
     def _check_file(self) -> None:
         """The file must still be where the user will look for it."""
@@ -445,6 +451,11 @@ class McapRecorder:
         self._check_file()
 
     def image(self, t: float, gray: np.ndarray, corners_px: np.ndarray | None = None) -> None:
+        """Record a frame outside an iteration (raw JPEG on /camera/image); one the encoder
+        refuses is left out."""
+        if self._closed:
+            self._after_close()
+            return
         msg = _image_payload(t, gray, corners_px)
         if msg is not None:
             self._drain(("m", T_IMAGE, *msg))
@@ -452,6 +463,9 @@ class McapRecorder:
     def event(self, t: float, kind: str, data: dict[str, Any]) -> None:
         """Record an event; a failure is kept for the next ``iteration()`` or ``close()``
         (events come from the loop's stop path, which must not be interrupted)."""
+        if self._closed:
+            self._after_close()
+            return
         t = t if math.isfinite(t) else self._t
         if self._wall_clock:
             self._wall(t)
