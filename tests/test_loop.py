@@ -479,3 +479,57 @@ def test_finite_checks_every_array_given_lists_too() -> None:
     assert _finite(None, np.array([1.0, nan])) is False  # an absent array before a bad one
     assert _finite(np.zeros(2), None, np.array([np.inf])) is False
     assert _finite([1.0, nan]) is False and _finite([1.0, 2.0]) is True  # type: ignore[list-item]
+
+
+# -- the three |e|_2 bounds at exactly their value ------------------------------------------------------------------
+# A first run gives an |e|_2; the second, with the bound set to exactly that float, is the same run up to
+# there (nothing else reads the bound), so it shows which side of the bound the equal value falls on.
+def _factor_for(target: float, base: float) -> float:
+    """A float f with f x base == target exactly (the loop's own product)."""
+    f = target / base
+    for _ in range(8):
+        if f * base == target:
+            return f
+        f = math.nextafter(f, math.inf if f * base < target else -math.inf)
+    raise AssertionError(f"no float factor gives {target!r} from {base!r}")
+
+
+def test_an_error_exactly_at_the_threshold_has_not_converged() -> None:
+    # converged means |e|_2 < threshold: the threshold set to the |e|_2 of the step before convergence
+    # (every earlier step above it) stops the run one step later, where the first one stopped
+    _, sink, _ = run("scenario.roll_deg=30", "loop.threshold=1e-3")
+    err = sink.err
+    k = len(err) - 2
+    assert min(err[:k]) > err[k] > err[k + 1]
+    res, sink2, d = run("scenario.roll_deg=30", f"loop.threshold={err[k]!r}")
+    assert res.reason == "converged" and sink2.err == err and len(d.sent) == k + 1
+
+
+def test_an_error_exactly_at_the_divergence_bound_has_not_diverged() -> None:
+    # diverged means |e|_2 > divergence_factor x |e_0|: a factor whose product is exactly the |e|_2
+    # that first passed 1.001 x |e_0| lets that step through and stops at the next, larger one
+    sets = ("controller.law=jpc_desired", "controller.gain.kind=constant", "controller.gain.lam=0.5",
+            "scenario.roll_deg=170")
+    _, sink, _ = run(*sets, "loop.divergence_factor=1.001")
+    err = sink.err
+    f = _factor_for(err[-1], err[0])
+    res, sink2, d = run(*sets, f"loop.divergence_factor={f!r}")
+    assert res.reason == "diverged"
+    assert sink2.err[: len(err)] == err and len(sink2.err) == len(err) + 1 and sink2.err[-1] > f * err[0]
+    assert len(d.sent) == len(err)  # the step exactly on the bound was sent
+
+
+def test_an_error_exactly_at_the_settle_bound_is_not_below_it() -> None:
+    # settled counts steps with |e|_2 < settle_factor x noise floor: with one such step enough, a factor
+    # putting the bound exactly on a step's |e|_2 (lower than every earlier one) settles at the next step
+    from spjctl.loop import settle_threshold
+
+    sets = ("camera.noise_px=1.0", "scenario.roll_deg=30", "loop.settle_iterations=1", "loop.max_iterations=600")
+    _, sink, d = run(*sets)
+    err, noise = sink.err, d.info.feature_noise
+    k = max(i for i in range(1, len(err) - 1) if err[i] < min(err[:i]) and err[i + 1] < err[i])
+    f = _factor_for(err[k], noise)
+    assert settle_threshold(load_config(None, [*sets, f"loop.settle_factor={f!r}"]), noise) == err[k]
+    res, sink2, _ = run(*sets, f"loop.settle_factor={f!r}")
+    assert res.reason == "settled" and sink2.err == err[: k + 2]
+    assert res.detail == f"|e|_2 < {err[k]:.3g} for 1 iterations (since k = {sink2.records[-1].k})"

@@ -749,3 +749,31 @@ def test_a_reading_exactly_on_the_allowance_of_the_command_in_effect_is_plausibl
     with pytest.raises(SafetyStop) as e:  # one ulp more, 100 ms later again: past it
         g.check_feedback(reading(0.2, [0.0, 0.0, 2 * (3.0 * 4.0 * 0.1 + TOL) * (1 + 1e-15)]), 4)
     assert e.value.reason == "feedback_jump" and e.value.detail.startswith("joint 3 moved")
+
+
+def test_the_watchdog_leaves_a_command_exactly_as_old_as_the_deadline() -> None:
+    # a real-time clock held still: the command's age is exactly the deadline, which the watchdog (like
+    # the loop's own check) allows; a nanosecond more and it stops the arm
+    class Held:
+        realtime = True
+
+        def __init__(self) -> None:
+            self.t = 0.0
+
+        def now(self) -> float:
+            return self.t
+
+        def sleep(self, s: float) -> None:
+            pass
+
+    clock = Held()
+    g, arm, _ = make(clock=clock)
+    g.send(np.array([0.1, 0.0, 0.0]))  # sent at t = 0
+    clock.t = g.deadline
+    time.sleep(0.2)  # 40 watchdog polls of 5 ms
+    g.begin(1)  # the loop's own check agrees
+    assert arm.calls() == ["write"]
+    clock.t = g.deadline + 1e-9
+    assert arm.stopped.wait(5.0)
+    assert arm.calls() == ["write", "stop"]
+    g.stop("deadline", "x")
