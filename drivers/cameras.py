@@ -113,7 +113,9 @@ def _reprojection_px(
         x = (r0 * px + r1 * py + r2 * pz + tx) / z
         y = (r3 * px + r4 * py + r5 * pz + ty) / z
         du, dv = fx * x + sk * y + cx - u, fy * y + cy - v
-        worst = max(worst, du * du + dv * dv)
+        d2 = du * du + dv * dv
+        if d2 > worst:  # = max(worst, d2) (a NaN d2 is dropped alike), without the builtin's call
+            worst = d2
     return math.sqrt(worst)
 
 
@@ -194,7 +196,7 @@ class PoseSolver:
         uvl = img.tolist()
         # NaN/Inf corners make OpenCV assert, not fail: one scalar test on floats (a sum is finite
         # iff every term is) instead of array reductions (~10 us on the hot path).
-        if not math.isfinite(sum(u + v for u, v in uvl)):
+        if not math.isfinite(sum(map(sum, uvl))):  # = sum(u + v for u, v in uvl), without the generator
             return None
         K, dist = self.K, self.dist
         for flag in self.order:
@@ -207,8 +209,7 @@ class PoseSolver:
                 continue
             if not ok:
                 continue
-            (a,), (b,), (c,) = rvec.tolist()
-            t = [v for (v,) in tvec.tolist()]
+            (a, b, c), t = rvec.ravel().tolist(), tvec.ravel().tolist()
             if not math.isfinite(a + b + c + t[0] + t[1] + t[2]):
                 continue
             R, _ = cv2.Rodrigues(rvec)

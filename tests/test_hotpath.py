@@ -196,3 +196,44 @@ def test_pose_solver_equals_its_former_form(method: str) -> None:
     bad = np.array([[1.0, 2.0], [math.nan, 3.0], [4.0, 5.0], [6.0, 7.0]])
     assert solver(bad) is None and _pose_reference(solver, bad) is None
     assert got_pose > 0 and got_none > 0
+
+
+def test_reprojection_floats_equal_the_numpy_form() -> None:
+    """_reprojection_px (the pose check on floats) against the NumPy projection it replaced."""
+    from drivers.cameras import _reprojection_px
+
+    rng = np.random.default_rng(9)
+    K = np.array([[868.0, 0.0, 320.0], [0.0, 860.0, 241.0], [0.0, 0.0, 1.0]])
+    P = np.array([[-0.05, -0.05, 0.0], [0.05, -0.05, 0.0], [0.05, 0.05, 0.0], [-0.05, 0.05, 0.0]])
+    for _ in range(300):
+        R = rot_z(rng.uniform(-math.pi, math.pi)) @ rot_y(rng.uniform(-0.5, 0.5)) @ rot_x(rng.uniform(-0.5, 0.5))
+        t = np.array([rng.normal() * 0.05, rng.normal() * 0.05, rng.uniform(-0.1, 1.0)])
+        uv = rng.uniform(0.0, 640.0, (4, 2))
+        Pc = P @ R.T + t
+        if np.any(Pc[:, 2] <= 0.0):
+            want = math.inf
+        else:
+            x, y = Pc[:, 0] / Pc[:, 2], Pc[:, 1] / Pc[:, 2]
+            d2 = (K[0, 0] * x + K[0, 1] * y + K[0, 2] - uv[:, 0]) ** 2 + (K[1, 1] * y + K[1, 2] - uv[:, 1]) ** 2
+            want = math.sqrt(float(np.max(d2)))
+        got = _reprojection_px(R.reshape(-1).tolist(), t.tolist(), P.tolist(), uv.tolist(), K.tolist())
+        assert got == pytest.approx(want, rel=1e-12)
+    # NaN image points (PoseSolver refuses them before this check): the same NaN handling as the
+    # builtin max() used before (max(worst, nan) keeps worst), so the check decides alike.
+    def former(R9: list[float], t: list[float], uv: list[list[float]]) -> float:
+        worst = 0.0
+        for (px, py, pz), (u, v) in zip(P.tolist(), uv, strict=True):
+            z = R9[6] * px + R9[7] * py + R9[8] * pz + t[2]
+            x = (R9[0] * px + R9[1] * py + R9[2] * pz + t[0]) / z
+            y = (R9[3] * px + R9[4] * py + R9[5] * pz + t[1]) / z
+            du, dv = K[0, 0] * x + K[0, 1] * y + K[0, 2] - u, K[1, 1] * y + K[1, 2] - v
+            worst = max(worst, du * du + dv * dv)
+        return math.sqrt(worst)
+
+    R9, t3 = np.eye(3).reshape(-1).tolist(), [0.0, 0.0, 0.5]
+    for i in range(4):
+        uv = np.full((4, 2), 300.0)
+        uv[i, 1] = math.nan
+        a = _reprojection_px(R9, t3, P.tolist(), uv.tolist(), K.tolist())
+        b = former(R9, t3, uv.tolist())
+        assert a == b or (math.isnan(a) and math.isnan(b))
