@@ -116,11 +116,18 @@ VIZ = {
 
 @pytest.mark.parametrize("split", [None, 1, 10])
 @pytest.mark.parametrize("viz", list(VIZ))
-def test_a_block_writes_the_bytes_row_writes(tmp_path: Path, viz: str, split: int | None) -> None:
+def test_a_block_writes_the_bytes_row_writes(tmp_path: Path, viz: str, split: int | None,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
     lay, blk, reasons = _block(_recs())
     ref = _write(tmp_path / "row.mcap", VIZ[viz], lay, blk, reasons, block=False)
+    calls = []
+    row = writer_mod._LogWriter.row
+    monkeypatch.setattr(writer_mod._LogWriter, "row", lambda self, *a: calls.append(a[0][0]) or row(self, *a))
     got = _write(tmp_path / "rows.mcap", VIZ[viz], lay, blk, reasons, block=True, split=split)
     assert got == ref
+    # row() wrote the first row, the three non-finite ones, a block smaller than SMALL_BLOCK
+    assert calls == [0, 9, 15, 18]
+    assert writer_mod._LogWriter.SMALL_BLOCK == 8
     topics = [t for t, _, _ in ref]
     assert topics.count("/spjctl/observation") == 24 and topics.count("/tf") >= 20
     if viz != "no urdf":

@@ -328,6 +328,10 @@ class _LogWriter:
     #: viewer (and a live client) sees no channel that never carries anything.
     EAGER = (T_OBS, T_CTRL, T_CMD, T_EVENT, T_TF)
 
+    #: rows(): a block this small is written row by row (measured, 180 deg rows, writer alone:
+    #: blocks of 1 row 77 us a row, of 10 25.5 us, of 35 22.8 us; row by row 27.6 us).
+    SMALL_BLOCK = 8
+
     def __init__(
         self, path: Path, law: str, meta: dict[str, dict[str, str]], viz: dict[str, Any] | None = None
     ) -> None:
@@ -505,24 +509,29 @@ class _LogWriter:
         orjson call: no dict, no per-array call, no Python float per number. Measured on the
         180 deg held run's rows (writer alone): 27.8 us a row through :meth:`row`, 12 us
         here, of which the SDK's four log() calls ~6.5 us. A row with a number that is not
-        finite (left out of the JSON: :func:`clean`'s work) and the log's first row (the
-        statics come first) go through :meth:`row` itself."""
+        finite (left out of the JSON: :func:`clean`'s work), the log's first row (the statics
+        come first) and a block of fewer than :attr:`SMALL_BLOCK` rows (the block's own work,
+        ~60 us, would cost more than it saves) go through :meth:`row` itself."""
         n = len(blk)
-        if n == 0:
+        if n < self.SMALL_BLOCK:
+            for row, fin in zip(blk, finite_rows(layout, blk).tolist(), strict=True):
+                head, arrays = row_record(layout, row, reasons)
+                self.row(head, arrays, fin)
             return
         sc = blk[:, :N_SCALARS]
-        t_col, lam, delta, en, ei, cond = (sc[:, i] for i in (T, LAM, DELTA, ERR_NORM, ERR_INF, COND))
-        deg = delta * _RAD2DEG  # math.degrees: x * (180 / pi), the same double
+        # t, lam, delta in degrees (math.degrees: x * (180 / pi), the same double), err_norm,
+        # err_inf, cond: finite in a row this path writes, formatted for the block at once.
+        floats = np.ascontiguousarray(sc[:, [T, LAM, DELTA, ERR_NORM, ERR_INF, COND]])
+        floats[:, 2] *= _RAD2DEG
         finite = finite_rows(layout, blk)
-        fast = (finite & np.isfinite(np.stack((t_col, lam, deg, en, ei, cond), axis=1)).all(axis=1)).tolist()
+        fast = (finite & np.isfinite(floats).all(axis=1)).tolist()
         finite = finite.tolist()
         sl = layout.slices
         # Per row: the text of each array's numbers ("1.0,2.5,..."), of the float scalars.
         q_t, s_t, z_t, cmo_t, eje_t, cmot_t, qd_t, qa_t = (_row_texts(blk[:, sl[i]]) for i in range(8))
-        f_t = orjson.dumps(np.stack((t_col, lam, deg, en, ei, cond), axis=1), option=orjson.OPT_SERIALIZE_NUMPY)
-        f_t = f_t[2:-2].replace(b"],[", b",").split(b",")
+        f_t = orjson.dumps(floats, option=orjson.OPT_SERIALIZE_NUMPY)[2:-2].replace(b"],[", b",").split(b",")
         ints = sc[:, [K, FLAGS, REASON, SIGMA, RANK]].astype(np.int64).tolist()
-        times = t_col.tolist()
+        times = sc[:, T].tolist()
         viz = self._viz
         links = viz.links
         tf_rows = links.json_rows(blk[:, sl[0]]) if links is not None else None
