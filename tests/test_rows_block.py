@@ -69,6 +69,8 @@ def _recs() -> list[IterationRecord]:
     out[9].obs.s = np.array([[np.nan, 0.2], [0.3, 0.4]])  # non-finite: the reference's path
     out[15].out.cond = math.inf  # type: ignore[union-attr]
     out[18].obs.t = math.inf
+    # A time whose ns are exactly half-way (t * 1e9 == j + 0.5, j even): round() goes to even.
+    out[20].obs.t = next(t for j in range(2, 400, 2) if (t := (j + 0.5) / 1e9) * 1e9 == j + 0.5)
     return out
 
 
@@ -127,6 +129,8 @@ def test_a_block_writes_the_bytes_row_writes(tmp_path: Path, viz: str, split: in
     assert got == ref
     # row() wrote the first row, the three non-finite ones, a block smaller than SMALL_BLOCK
     assert calls == [0, 9, 15, 18]
+    half = [ts for t, ts, _ in got if t == "/spjctl/observation"][20]
+    assert half % 2 == 0 and half == round(_recs()[20].obs.t * 1e9)
     assert writer_mod._LogWriter.SMALL_BLOCK == 8
     topics = [t for t, _, _ in ref]
     assert topics.count("/spjctl/observation") == 24 and topics.count("/tf") >= 20

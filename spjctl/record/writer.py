@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -281,8 +282,14 @@ def _camera_tf(stamp: dict[str, int], a: list[Any]) -> bytes:
 def _row_texts(cols: np.ndarray) -> list[bytes]:
     """Per row of a 2-D float64 block, its numbers as orjson writes them, comma-separated
     ("1.0,-0.5"): one orjson call for the block (it needs C order: a column slice is copied)."""
-    text = orjson.dumps(np.ascontiguousarray(cols), option=orjson.OPT_SERIALIZE_NUMPY)
-    return text[2:-2].split(b"],[")
+    # re's split: half the time of bytes.split with this 3-byte separator (measured)
+    parts = _ROW_SEP.split(orjson.dumps(np.ascontiguousarray(cols), option=orjson.OPT_SERIALIZE_NUMPY))
+    parts[0] = parts[0][2:]
+    parts[-1] = parts[-1][:-2]
+    return parts
+
+
+_ROW_SEP = re.compile(rb"\],\[")
 
 
 def _obs_templates() -> dict[int, bytes]:
@@ -524,14 +531,16 @@ class _LogWriter:
         floats = np.ascontiguousarray(sc[:, [T, LAM, DELTA, ERR_NORM, ERR_INF, COND]])
         floats[:, 2] *= _RAD2DEG
         finite = finite_rows(layout, blk)
-        fast = (finite & np.isfinite(floats).all(axis=1)).tolist()
+        fast_a = finite & np.isfinite(floats).all(axis=1) & (np.abs(floats[:, 0]) < 1e9)  # (t: 31 years)
+        # Log times as _ns gives them: round(t * 1e9), half to even as np.rint (an int64 below 2**63).
+        times = np.rint(np.where(fast_a, floats[:, 0], 0.0) * 1e9).astype(np.int64).tolist()
+        fast = fast_a.tolist()
         finite = finite.tolist()
         sl = layout.slices
         # Per row: the text of each array's numbers ("1.0,2.5,..."), of the float scalars.
         q_t, s_t, z_t, cmo_t, eje_t, cmot_t, qd_t, qa_t = (_row_texts(blk[:, sl[i]]) for i in range(8))
         f_t = orjson.dumps(floats, option=orjson.OPT_SERIALIZE_NUMPY)[2:-2].replace(b"],[", b",").split(b",")
         ints = sc[:, [K, FLAGS, REASON, SIGMA, RANK]].astype(np.int64).tolist()
-        times = sc[:, T].tolist()
         viz = self._viz
         links = viz.links
         tf_rows = links.json_rows(blk[:, sl[0]]) if links is not None else None
@@ -555,7 +564,7 @@ class _LogWriter:
             k, fl, rid, sigma, rank = ints[i]
             o6 = 6 * i
             tt = f_t[o6]
-            ns = _ns(times[i]) + off
+            ns = times[i] + off
             rj = reason_j.get(rid)
             if rj is None:
                 rj = reason_j[rid] = orjson.dumps(reasons[rid]).replace(b"%", b"%%")
