@@ -499,3 +499,26 @@ def test_nothing_is_recorded_after_close_not_even_into_the_next_logs_ring(tmp_pa
     rb.close()
     assert _ks(a) == [0] and read_log(a).topic("/spjctl/events") == []
     assert _ks(b) == [10, 11] and read_log(b).topic("/spjctl/events") == []
+
+
+def test_a_row_too_wide_for_a_writer_slot_is_refused_and_the_slots_stay_usable(tmp_path: Path,
+                                                                                own_writer: None) -> None:
+    """A target of 100,000 points: one row (~300,000 numbers) does not fit twice in a slot of the
+    writer process's arena. The recorder refuses, naming the ring, and the slot list is intact: a
+    log of every slot can still be opened and written through the writer process."""
+    from dataclasses import replace
+
+    mod = sys.modules[recorder_mod._writer_process.__module__]
+    wide = replace(_info(), s_star=np.zeros((100_000, 2)))
+    with pytest.raises(ValueError, match="holds no rows of"):
+        McapRecorder(tmp_path / "wide.mcap", _cfg("process"), wide)
+    _refused(tmp_path / "wide.mcap")
+    recs = [McapRecorder(tmp_path / f"s{i}.mcap", _cfg("process"), _info()) for i in range(mod._WriterProcess.SLOTS)]
+    try:
+        assert [r.writer for r in recs] == ["process"] * mod._WriterProcess.SLOTS
+        for r in recs:
+            r.iteration(_rec(0, 0.0))
+    finally:
+        for r in recs:
+            r.close()
+    assert all(_ks(tmp_path / f"s{i}.mcap") == [0] for i in range(mod._WriterProcess.SLOTS))

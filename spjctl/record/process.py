@@ -94,7 +94,11 @@ class _WriterProcess:
             if not self.free_slots:
                 return None
             slot = self.free_slots.pop()
-        ring = RowRing(layout, self.arena, slot * self.SLOT_BYTES, self.SLOT_BYTES)
+        try:
+            ring = RowRing(layout, self.arena, slot * self.SLOT_BYTES, self.SLOT_BYTES)
+        except ValueError:  # rows too wide for a slot: refused, the slot stays free
+            self.give_back(slot)
+            raise
         ring.reset()
         return slot, ring
 
