@@ -150,10 +150,11 @@ def test_a_frame_without_detected_corners_has_no_texts_and_no_red_points(tmp_pat
 def test_a_camera_without_intrinsics_logs_its_frames_without_calibration_or_annotations(tmp_path: Path) -> None:
     p = tmp_path / "nointr.mcap"
     with McapRecorder(p, _cfg(), _info(intrinsics=None)) as rec:
-        for k in range(2):
-            rec.iteration(_rec(k, 0.5 * k, S_STAR, image=True, corners=[[1.0, 2.0]]))
+        for k in range(4):  # frames at k = 0, 1; then rows without one (the ring's)
+            rec.iteration(_rec(k, 0.5 * k, S_STAR, image=k < 2, corners=[[1.0, 2.0]]))
     msgs = _by_topic(p)
     assert [t for t, _ in msgs["/camera/image"]] == [0, 500_000_000]
+    assert [m["k"] for _, m in msgs["/spjctl/observation"]] == [0, 1, 2, 3]
     assert "/camera/calibration" not in msgs and "/camera/annotations" not in msgs
 
 

@@ -15,7 +15,6 @@ worker; process: the forked writer), read back from the files they leave:
 
 from __future__ import annotations
 
-import asyncio
 import builtins
 import errno
 import json
@@ -326,20 +325,31 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _advertised(port: int) -> set[str]:
-    websockets = pytest.importorskip("websockets")
+def _watch_live(port: int, rec: McapRecorder, ks: range) -> tuple[set[str], list[dict[str, Any]]]:
+    """A foxglove.sdk.v1 client: the channels advertised, then, subscribed to the observations,
+    the ones the recorder sends while ``ks`` are recorded (the writer logs each as it encodes it)."""
+    pytest.importorskip("websockets")
+    from websockets.sync.client import connect
 
-    async def run() -> set[str]:
-        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
-                                      open_timeout=5) as ws:
-            topics: set[str] = set()
-            while "/spjctl/events" not in topics:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), 5))
-                if msg["op"] == "advertise":
-                    topics |= {c["topic"] for c in msg["channels"]}
-            return topics
-
-    return asyncio.run(run())
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=5) as ws:
+        assert ws.subprotocol == "foxglove.sdk.v1"
+        channels: dict[str, int] = {}
+        while "/spjctl/events" not in channels:
+            msg = json.loads(ws.recv(timeout=5))
+            if msg["op"] == "advertise":
+                channels |= {c["topic"]: c["id"] for c in msg["channels"]}
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels[T_OBS]}]}))
+        time.sleep(0.2)  # (the subscription reaches the server's threads)
+        for k in ks:
+            rec.iteration(_rec(k, 0.5 * k))  # half a flush period each: the rows go out at once
+        got: list[dict[str, Any]] = []
+        while not got or got[-1]["k"] < ks[-1]:
+            m = ws.recv(timeout=10)
+            if isinstance(m, bytes):
+                op, sub = m[0], int.from_bytes(m[1:5], "little")
+                assert (op, sub) == (1, 7)  # message data, on our subscription
+                got.append(json.loads(m[13:]))
+        return set(channels), got
 
 
 def _refused(path: Path) -> None:
@@ -363,11 +373,15 @@ def _live_checks(tmp_path: Path, writer: str) -> None:
     try:
         assert rec.writer == writer and rec.viz["live"] == ("127.0.0.1", port)
         rec.iteration(_rec(0, 0.0))
-        rec.iteration(_rec(1, 0.125))
-        assert {"/spjctl/observation", "/spjctl/controller", "/spjctl/command", "/tf"} <= _advertised(port)
+        rec.iteration(_rec(1, 0.5))
+        topics, seen = _watch_live(port, rec, range(2, 6))
+        assert {T_OBS, "/spjctl/controller", "/spjctl/command", "/tf", "/spjctl/events"} <= topics
     finally:
         rec.close()
-    assert _ks(p) == [0, 1]
+    assert _ks(p) == [0, 1, 2, 3, 4, 5]
+    file_obs = read_log(p).topic(T_OBS)
+    assert [o["k"] for o in seen if o["k"] >= 2] == [2, 3, 4, 5]  # (a latched earlier one may come first)
+    assert all(o == next(f for f in file_obs if f["k"] == o["k"]) for o in seen)  # what the file has
     assert _stopped(port)  # with the log
     # A port in use: the recorder refuses at once (the run does not start), naming the address; the
     # log's lock is released, and its writer slot is free again (more refusals than slots, then a

@@ -62,14 +62,16 @@ class _WriterProcess:
         inherited = _inherited(r_ops, w_ack, limit=os.sysconf("SC_OPEN_MAX"))
         pid = os.fork()
         if pid == 0:  # the child: never returns into the caller's stack
-            code = 0
+            # (Not mutated: an exit code that is not an int makes os._exit raise, and the child then
+            # returns into the caller's stack: under mutmut, a second test runner that kills mutmut.)
+            code = 0  # pragma: no mutate
             try:
                 for lo, hi in inherited:
                     os.closerange(lo, hi)
                 _serve(Connection(r_ops, writable=False), Connection(w_ack, readable=False), self.arena,
                        self.SLOT_BYTES)
             except BaseException:
-                code = 1
+                code = 1  # pragma: no mutate
                 with contextlib.suppress(BaseException):  # (a stderr the fork left closed)
                     traceback.print_exc()
             finally:
