@@ -304,9 +304,55 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
             "loop joint-limit look-ahead": limit_check,
             "driver.write (q + q_dot dt)": lambda: _write_back(drv, q, zero),
         }
-        return {name: measure(fn, max(3, repeat // 2), 0.03)["median"] * 1e6 for name, fn in parts.items()}
+        out = {name: measure(fn, max(3, repeat // 2), 0.03)["median"] * 1e6 for name, fn in parts.items()}
     finally:
         drv.close()
+    out.update(_episode_costs(cfg, max(5, repeat)))
+    share = out.pop("_full_law_share")
+    full, rfm = out["controller.step (fast path, full law σ = 1)"], out["controller.step (fast path)"]
+    out[f"full law's extra over the roll-first step (× its share, {100 * share:.0f} % of the iterations)"] = (
+        (full - rfm) * share
+    )
+    return out
+
+
+def _episode_costs(cfg: RunConfig, repeat: int) -> dict[str, float]:
+    """What an episode costs once, in µs per iteration of the 180 deg run (the loop figure is
+    run_loop's time / its iterations, so these count in it).
+
+    With T(n) the median time of run_loop stopped after n iterations (a fresh driver each run, made
+    outside the timing): set-up and end = 2 T(1) - T(2) with the tie break off, the tie break's
+    choice at the first step = T(1) - T(1) with it off.
+    """
+    from spjctl.driver import make_driver
+    from spjctl.loop import run_loop
+
+    def t(extra: list[str]) -> float:
+        c = _config("viper850-sim", extra)
+        runs = []
+        for _ in range(repeat):
+            drv = make_driver(c)
+            try:
+                t0 = time.perf_counter()
+                run_loop(c, drv)
+                runs.append(time.perf_counter() - t0)
+            finally:
+                drv.close()
+        return statistics.median(runs)
+
+    drv = make_driver(cfg)
+    try:
+        m = run_loop(cfg, drv).metrics
+    finally:
+        drv.close()
+    n = m.iterations
+    off = ["controller.tie_break.kappa=0"]
+    one, two, tie = t(["loop.max_iterations=1", *off]), t(["loop.max_iterations=2", *off]), t(["loop.max_iterations=1"])
+    return {
+        f"episode set-up and end (once per episode, ÷ {n} iterations)": (2.0 * one - two) / n * 1e6,
+        f"tie break's choice, first step (once per episode, ÷ {n} iterations)": (tie - one) / n * 1e6,
+        "_full_law_share": (n - m.rfm_iterations) / n,
+    }
 
 
 def _send_back(guard: Any, drv: Any, q: np.ndarray, zero: np.ndarray) -> None:
@@ -1260,7 +1306,8 @@ def render(result: dict[str, Any]) -> list[Any]:
         # One of each call an iteration makes (RFM step; write is inside send; eJe a look-up).
         skip = ("reference", "full law", "driver.write")
         parts = sum(v for k, v in bd.items() if not any(x in k for x in skip))
-        bt.add_row("[dim]sum of the parts (roll-first step)[/]", f"[dim]{parts:.0f}[/]")
+        bt.add_row("[dim]sum of the parts (roll-first step, the full law's extra, once-per-episode costs)[/]",
+                   f"[dim]{parts:.0f}[/]")
         bt.add_row("[dim]measured iteration[/]", f"[dim]{result['loop']['iteration_us']:.0f}[/]")
         out.append(bt)
     if "engine" in result:

@@ -7,6 +7,7 @@ exit 2.
 
 from __future__ import annotations
 
+import math
 import re
 import shutil
 from pathlib import Path
@@ -63,3 +64,13 @@ def test_a_tree_that_cannot_run_the_loop_is_one_line(tmp_path: Path) -> None:
     (tmp_path / "spjctl" / "__init__.py").write_text("raise ImportError('broken tree')\n")
     with pytest.raises(bench.BenchInputError, match="cannot run the loop bench on this tree: ImportError: broken tree"):
         bench._LoopWorker(tmp_path, "broken")
+
+
+def test_loop_breakdown_has_the_once_per_episode_costs() -> None:
+    """The breakdown's rows for what an episode costs once (set-up and end, the tie break's choice),
+    per iteration of the run, and the full law's extra by its share; numbers, not their size."""
+    bd = bench.loop_breakdown(3)
+    once = [k for k in bd if "once per episode" in k]
+    assert len(once) == 2 and all("÷ 177 iterations" in k for k in once)
+    assert [k for k in bd if k.startswith("full law's extra")]
+    assert all(isinstance(v, float) and math.isfinite(v) for v in bd.values())

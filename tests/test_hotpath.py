@@ -61,15 +61,43 @@ def _sequence(n: int, q0: np.ndarray, rng: np.random.Generator) -> list[np.ndarr
 def test_walk_resumed_at_the_last_joint_equals_a_full_walk(name: str) -> None:
     """The memo (the frame before the last joint) gives the full walk's floats bit for bit."""
     model = get_model(name)
+    chain = _fresh(model.chain)
+    seq = _sequence(chain.n, model.q0, np.random.default_rng(11))
+    want = [tuple(map(_bits, _fresh(chain).fMe_eJe(q))) for q in seq]
+    # Arrays one after the other, lists one after the other (their keys are made apart), then
+    # both forms of each q in turn (the same q again: the memo of an identical q).
+    for form in (lambda q: q, lambda q: q.tolist()):
+        for q, w in zip(seq, want, strict=True):
+            assert tuple(map(_bits, chain.fMe_eJe(form(q)))) == w, q
+    for q, w in zip(seq, want, strict=True):
+        assert tuple(map(_bits, chain.fMe_eJe(q))) == w
+        assert tuple(map(_bits, chain.fMe_eJe(q.tolist()))) == w
+
+
+def test_walk_memo_shared_by_threads() -> None:
+    """Two threads walking one chain (the memo is replaced whole, never changed in place): every
+    result equals a fresh chain's, however the walks interleave."""
+    import threading
+
+    model = get_model("viper850")
     chain = model.chain
-    rng = np.random.default_rng(11)
-    for q in _sequence(chain.n, model.q0, rng):
-        M, J = chain.fMe_eJe(q)
-        Mr, Jr = _fresh(chain).fMe_eJe(q)
-        assert _bits(M) == _bits(Mr) and _bits(J) == _bits(Jr), q
-        # A list (no tobytes) and the same q again (the memo of an identical q) as well.
-        Ml, Jl = chain.fMe_eJe(q.tolist())
-        assert _bits(Ml) == _bits(Mr) and _bits(Jl) == _bits(Jr)
+    fresh = _fresh(chain)
+    seqs = [_sequence(chain.n, model.q0 + k, np.random.default_rng(k)) for k in (1, 2)]
+    want = [[_bits(J) for _, J in map(fresh.fMe_eJe, seq)] for seq in seqs]
+    bad: list[int] = []
+
+    def run(i: int) -> None:
+        for _ in range(20):
+            for q, w in zip(seqs[i], want[i], strict=True):
+                if _bits(chain.fMe_eJe(q)[1]) != w:
+                    bad.append(i)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not bad
 
 
 def test_walk_of_bad_q_raises_as_without_the_memo() -> None:
