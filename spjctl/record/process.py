@@ -201,8 +201,12 @@ def _inherited(*keep: int, limit: int) -> list[tuple[int, int]]:
 #: How often the writer process looks at the rings when no message wakes it (a live viewer
 #: sees a row this late at most, plus its encoding). Measured (bench --only recording, load 5):
 #: 2 ms cost the writer ~4 us more CPU per iteration in wake-ups than 20 ms, and the loop more
-#: wall time; 50 ms made the final safety stop wait longer for the backlog.
-POLL_S = 0.02
+#: wall time; 50 ms made the final safety stop wait longer for the backlog. With the block
+#: encoder (writer.py rows()), paired, 180 deg held 1,500 it, 24 rounds each, load 3-3.5: the
+#: recording's wall-clock cost 11.7 / 15.0 us at 20 ms, 8.4 / 8.4 us at 10 ms, 22.7 us at 5 ms
+#: (writer CPU 22-23 us an iteration at 10-20 ms, 25.9 at 5 ms): the final safety stop waits
+#: for a smaller backlog.
+POLL_S = 0.01
 
 
 class _OpenLog:
