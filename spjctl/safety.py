@@ -382,6 +382,14 @@ class Supervisor:
         self._halt.set()
         if self._watchdog is not None:
             self._watchdog.join(timeout=1.0)
+            if self._watchdog.is_alive():
+                # Still inside the driver's Stop (a call that hangs): nothing says the arm stopped,
+                # so the log and the run's result must not read as a confirmed stop.
+                self._stop_result.setdefault("stop_sent_by", "watchdog")
+                self._stop_result.setdefault("stop_delivered", False)
+                self._stop_result.setdefault(
+                    "stop_error", "the watchdog's Stop had not returned 1 s after the run ended"
+                )
         self._send_stop("loop")
         data: dict[str, Any] = {
             "reason": reason,

@@ -81,7 +81,12 @@ def run(*sets: str, fault: Fault | None = None) -> tuple[RunResult, Recorded, Fa
         d.close()
     assert d.stops == 1  # every outcome stops the arm exactly once
     assert sink.kinds("end")[-1]["reason"] == res.reason
-    assert sink.kinds("safety_stop")[0]["reason"] == res.reason
+    ss = sink.kinds("safety_stop")[0]
+    assert ss["reason"] == res.reason
+    assert res.stop == {k: v for k, v in ss.items() if k.startswith("stop")}  # how the Stop went, as logged
+    for i, r in enumerate(sink.records):  # one record per iteration: its reading, and what was sent
+        assert r.k == i and r.obs is not None and r.applied.shape == (d.info.n_joints,)
+        assert (r.out is None) == (r.eJe is None)  # a step that ran the controller logs its Jacobian
     return res, sink, d
 
 
@@ -533,3 +538,24 @@ def test_an_error_exactly_at_the_settle_bound_is_not_below_it() -> None:
     res, sink2, _ = run(*sets, f"loop.settle_factor={f!r}")
     assert res.reason == "settled" and sink2.err == err[: k + 2]
     assert res.detail == f"|e|_2 < {err[k]:.3g} for 1 iterations (since k = {sink2.records[-1].k})"
+
+
+def test_a_final_stop_the_driver_refuses_makes_the_run_unconfirmed() -> None:
+    # the run converges, but every Stop the driver is sent fails: the result says so (the CLI then
+    # tells the user the arm may still be moving), with the driver's error, as the log's safety_stop
+    class Refusing(Faulty):
+        def stop(self) -> None:
+            self.stops += 1
+            raise RuntimeError("Stop refused")
+
+    cfg = load_config(None, ["scenario.roll_deg=30", "loop.threshold=1e-3"])
+    d = Refusing(make_driver(cfg), lambda k, o: o)
+    sink = Recorded()
+    try:
+        res = run_loop(cfg, d, sink)  # type: ignore[arg-type]
+    finally:
+        d.close()
+    assert res.reason == "converged" and d.stops == 3  # safety.stop_attempts
+    assert not res.stop_confirmed and res.stop is not None
+    assert res.stop["stop_delivered"] is False and res.stop["stop_error"] == "RuntimeError: Stop refused"
+    assert sink.kinds("safety_stop")[0]["stop_delivered"] is False

@@ -777,3 +777,41 @@ def test_the_watchdog_leaves_a_command_exactly_as_old_as_the_deadline() -> None:
     assert arm.stopped.wait(5.0)
     assert arm.calls() == ["write", "stop"]
     g.stop("deadline", "x")
+
+
+def test_a_watchdog_stop_that_hangs_is_not_reported_as_delivered() -> None:
+    # the watchdog fires and its driver Stop never returns: the loop's stop() does not wait for it
+    # for ever (1 s), and the safety_stop event and the run's result say the Stop was not confirmed
+    from spjctl.loop import stop_confirmed
+
+    g, arm, sink = make(clock=MonotonicClock())
+    entered, release, returned = threading.Event(), threading.Event(), threading.Event()
+    real = arm.stop
+
+    def hang() -> None:
+        entered.set()
+        real()
+        release.wait(10.0)
+        returned.set()
+
+    arm.stop = hang  # type: ignore[method-assign]
+    g.send(np.array([0.1, 0.0, 0.0]))
+    assert entered.wait(5.0)  # the watchdog is inside the driver's Stop
+    g.stop("deadline", "x")
+    assert not returned.is_set()  # stop() came back while the driver's Stop still hung
+    ss = sink.one("safety_stop")
+    assert ss["stop_sent_by"] == "watchdog" and ss["stop_delivered"] is False
+    assert ss["stop_error"] == "the watchdog's Stop had not returned 1 s after the run ended"
+    assert not stop_confirmed(g.stop_result) and arm.calls() == ["write", "stop"]
+    release.set()
+    assert returned.wait(5.0)
+
+
+def test_feedback_jump_names_the_worst_joint_when_it_is_not_the_first() -> None:
+    # joints 1 and 3 both past their allowance, joint 3 by more (ratio 3 against 1.5): joint 3
+    g, _, _ = make()
+    g.check_feedback(reading(0.0, [0.0, 0.0, 0.0]), 4)
+    b1, b3 = 3.0 * 1.0 * DT + TOL, 3.0 * 2.0 * DT + TOL
+    with pytest.raises(SafetyStop) as e:
+        g.check_feedback(reading(DT, [1.5 * b1, 0.0, 3 * b3]), 4)
+    assert e.value.detail.startswith("joint 3 moved")
