@@ -76,6 +76,10 @@ class _WriterProcess:
                     traceback.print_exc()
             finally:
                 os._exit(code)
+        if pid <= 0:  # pragma: no mutate
+            # Only a mutant of the test above gets here (mutation testing): the child taking the
+            # parent's path, whose kill() of pid 0 would kill the whole process group (mutmut).
+            os._exit(70)  # pragma: no mutate
         os.close(r_ops)
         os.close(w_ack)
         self.pid = pid
