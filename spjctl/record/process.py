@@ -68,6 +68,7 @@ class _WriterProcess:
             try:
                 for lo, hi in inherited:
                     os.closerange(lo, hi)
+                _own_session()  # (here, not in _serve: a test runs _serve in its own process)
                 _serve(Connection(r_ops, writable=False), Connection(w_ack, readable=False), self.arena,
                        self.SLOT_BYTES)
             except BaseException:
@@ -420,6 +421,19 @@ def _batch_scheduling() -> None:
     SCHED_BATCH (load 4.6 on 2 cores). Same priority otherwise; allowed without privileges."""
     with contextlib.suppress(AttributeError, OSError):
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+
+
+def _own_session() -> None:
+    """The writer process in a session of its own, hence (Linux, ``sched_autogroup_enabled``)
+    in a scheduling group of its own: the kernel shares the CPU fairly between groups first, so
+    in the loop's group the writer's CPU was taken from the loop's share. Measured (180 deg held
+    1,500 it, paired, 16 rounds each, load 5.5-6.6 on 2 cores): the recording's wall-clock cost
+    67.5 / 76.2 us an iteration in the loop's session, 32.8 / 31.2 us in its own; the loop
+    thread's CPU and the writer's unchanged. Also: a signal to the loop's process group (Ctrl-C,
+    a job killed with ``kill -9 -PGID``, a terminal's hangup) no longer reaches the writer, which
+    still ends at EOF of its pipe, after finalizing every log (tests/test_writer_session.py)."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.setsid()
 
 
 def _serve(rx: Any, tx: Any, arena: Any = None, slot_bytes: int = 0) -> None:
