@@ -104,6 +104,7 @@ def test_converged_at_the_first_error_below_the_threshold() -> None:
     assert res.detail == f"|e|_2 = {err[-1]:.3g}"
     assert not sink.records[-1].applied.any()  # the converged step sends nothing
     assert len(d.sent) == len(sink.records) - 1 == res.metrics.iterations - 1
+    assert res.metrics.final_error_norm == err[-1]  # the converged step is counted, with its |e|_2
 
 
 def test_diverged_when_the_error_outgrows_its_initial_value() -> None:
@@ -182,6 +183,22 @@ def test_nan_in_the_features() -> None:
     res, sink, d = run(fault=nan_s)
     assert (res.reason, res.detail) == ("nan", "non-finite observation")
     assert len(d.sent) == 3 and sink.records[-1].out is None
+
+
+@pytest.mark.parametrize("field", ["Z", "cMo"])
+def test_nan_in_the_depths_or_the_pose_estimate(field: str) -> None:
+    # a valid measurement with one NaN depth (or a NaN in the pose estimate): the loop's own check
+    # stops it before the controller runs, and nothing more is sent
+    def nan_at_3(k: int, o: Observation) -> Observation:
+        if k != 3:
+            return o
+        a = np.array(getattr(o, field), dtype=np.float64)
+        a.flat[2] = np.nan
+        return dataclasses.replace(o, **{field: a})
+
+    res, sink, d = run(fault=nan_at_3)
+    assert (res.reason, res.detail) == ("nan", "non-finite observation")
+    assert len(d.sent) == 3 and sink.records[-1].out is None and sink.records[-1].k == 3
 
 
 def test_nan_in_the_command(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -303,6 +320,7 @@ def test_settled_at_the_first_run_of_settle_iterations_below_the_floor() -> None
     assert first == len(err) - 1
     k_start = sink.records[first - 9].k
     assert res.detail == f"|e|_2 < {settle:.3g} for 10 iterations (since k = {k_start})"
+    assert res.metrics.final_error_norm == err[-1] and res.metrics.iterations == len(err)
     assert not sink.records[-1].applied.any() and len(d.sent) == len(sink.records) - 1
     # earlier steps below the floor whose streaks broke: each broken streak counted from zero again
     assert sum(below[: first - 9]) >= 3 and not below[first - 10]
