@@ -221,7 +221,7 @@ class _OpenLog:
     flush, as when the loop's process said when (the chunks of a run are laid out as before),
     and on this process's own clock for anything else unflushed (an event with no rows after)."""
 
-    def __init__(self, w: _LogWriter, ring: RowRing | None, flush_period: float, wall0: float = 0.0,
+    def __init__(self, w: _LogWriter, ring: RowRing | None, flush_period: float, wall0: float,
                  clock: Clock = time.monotonic) -> None:
         self.w, self.ring = w, ring
         self.done = 0
@@ -294,7 +294,7 @@ class Server:
     answer once written: ``("a", rid, error | None)``. A log's first error goes out at once
     as ``("e", rid, error)``, and the log is finalized as far as it got."""
 
-    def __init__(self, tx: Any, arena: Any = None, slot_bytes: int = 0, clock: Clock = time.monotonic) -> None:
+    def __init__(self, tx: Any, arena: Any, slot_bytes: int, clock: Clock = time.monotonic) -> None:
         self.tx, self.arena, self.slot_bytes, self.clock = tx, arena, slot_bytes, clock
         self.logs: dict[int, _OpenLog] = {}
         self.errors: dict[int, str] = {}
@@ -390,7 +390,7 @@ class Server:
                 lg.w.finish()
 
 
-def serve(rx: Any, tx: Any, arena: Any = None, slot_bytes: int = 0, clock: Clock = time.monotonic) -> None:
+def serve(rx: Any, tx: Any, arena: Any, slot_bytes: int, clock: Clock = time.monotonic) -> None:
     """The writer process's loop until ``rx`` reaches EOF: wait for a message or the next poll
     of the rings (never longer than :data:`POLL_S` while a log is open), take every message
     that is there, the rings' rows, the flushes that are due."""
@@ -436,7 +436,7 @@ def _own_session() -> None:
         os.setsid()
 
 
-def _serve(rx: Any, tx: Any, arena: Any = None, slot_bytes: int = 0) -> None:
+def _serve(rx: Any, tx: Any, arena: Any, slot_bytes: int) -> None:
     """The forked child: its process set-up, then :func:`serve`."""
     _batch_scheduling()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
