@@ -278,7 +278,7 @@ def test_unflushed_rows_are_flushed_on_the_writers_clock(tmp_path: Path) -> None
     b = Bench(tmp_path, clock)
     p = b.open(1, slot=0, flush_period=1.0, wall0=100.0)
     lg = b.srv.logs[1]
-    assert lg.flush_due(50.0) == 1.0  # nothing to flush yet
+    assert lg.flush_due(50.5) == 1.0  # nothing to flush yet: a whole period to wait
     b.put(1, 0, wall=100.25)
     b.srv.catch_up(b.srv.committed())
     assert lg.flush_due(50.25) == 0.75 and _chunks_on_disk(p) == []
@@ -315,6 +315,22 @@ def test_a_flush_op_and_an_event_set_when_the_next_flush_is_due(tmp_path: Path) 
     b.put(1, 2, wall=101.5)  # 1 s after it
     b.srv.catch_up(b.srv.committed())
     assert len(_chunks_on_disk(p)) == 2
+    b.close(1)
+    assert _ks(p) == [0, 1, 2]
+
+
+def test_a_flush_before_the_first_row_counts_the_period_from_the_open(tmp_path: Path) -> None:
+    """A safety stop before any iteration (event, flush): the loop's clock of the open (wall0)
+    is where the next period starts."""
+    b = Bench(tmp_path, Clock(3.0))
+    p = b.open(1, slot=0, flush_period=1.0, wall0=100.0)
+    b.srv.handle(_batch(1, 0, ("m", T_EVENT, 0, b'{"t":0.0,"kind":"safety_stop","data":{}}'), ("f",)))
+    assert len(_chunks_on_disk(p)) == 1
+    b.put(1, 0, wall=100.5)
+    b.put(1, 1, wall=101.0)  # 1 s after the open: flushed
+    b.put(1, 2, wall=101.25)
+    b.srv.catch_up(b.srv.committed())
+    assert _chunks_on_disk(p)[1:] == [(0, 40 * MS)]
     b.close(1)
     assert _ks(p) == [0, 1, 2]
 
@@ -775,7 +791,8 @@ def test_a_forked_child_lets_go_of_its_parents_writer(tmp_path: Path) -> None:
         assert b"+" in got  # the child's own writer
         assert _ks(p) == [0, 1, 2]
     finally:
-        os.kill(kid, signal.SIGKILL)
+        if kid > 0:
+            os.kill(kid, signal.SIGKILL)
 
 
 # == the child's helpers =======================================================================

@@ -62,9 +62,7 @@ class _WriterProcess:
         inherited = _inherited(r_ops, w_ack, limit=os.sysconf("SC_OPEN_MAX"))
         pid = os.fork()
         if pid == 0:  # the child: never returns into the caller's stack
-            # (Not mutated: an exit code that is not an int makes os._exit raise, and the child then
-            # returns into the caller's stack: under mutmut, a second test runner that kills mutmut.)
-            code = 0  # pragma: no mutate
+            failed = False  # (the exit code from a flag: os._exit of a non-int returns into the caller)
             try:
                 for lo, hi in inherited:
                     os.closerange(lo, hi)
@@ -72,14 +70,17 @@ class _WriterProcess:
                 _serve(Connection(r_ops, writable=False), Connection(w_ack, readable=False), self.arena,
                        self.SLOT_BYTES)
             except BaseException:
-                code = 1  # pragma: no mutate
+                failed = True
                 with contextlib.suppress(BaseException):  # (a stderr the fork left closed)
                     traceback.print_exc()
             finally:
-                os._exit(code)
+                os._exit(1 if failed else 0)
         if pid <= 0:  # pragma: no mutate
             # Only a mutant of the test above gets here (mutation testing): the child taking the
             # parent's path, whose kill() of pid 0 would kill the whole process group (mutmut).
+            # It breaks the pipe (a frame that does not unpickle) so the other side fails, exit 1.
+            with contextlib.suppress(OSError):  # pragma: no mutate
+                Connection(w_ops, readable=False).send_bytes(b"x")  # pragma: no mutate
             os._exit(70)  # pragma: no mutate
         os.close(r_ops)
         os.close(w_ack)
