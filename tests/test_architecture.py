@@ -124,8 +124,14 @@ def test_laws_are_pure_math() -> None:
         assert GRAPH[m] <= MATH, f"{m} imports {sorted(GRAPH[m] - MATH)}"
 
 
+def _with_submodules(names: set[str]) -> set[str]:
+    """The modules named and, for a package (spjctl.config), every module inside it."""
+    return {m for m in MODS if any(m == n or m.startswith(n + ".") for n in names)}
+
+
 def test_the_control_step_and_the_loop_know_nothing_of_the_edges() -> None:
-    inner = CONTROL | {"spjctl.loop", "spjctl.safety", "spjctl.sink", "spjctl.driver", "spjctl.rate"}
+    inner = _with_submodules(CONTROL | {"spjctl.loop", "spjctl.safety", "spjctl.sink", "spjctl.driver", "spjctl.rate"})
+    assert "spjctl.config.load" in inner  # the config package's modules are held to the rule too
     for m in inner:
         edge = sorted(d for d in GRAPH[m] if d.startswith(EDGES))
         assert edge == [], f"{m} imports {edge}"
