@@ -35,10 +35,10 @@ class _WriterProcess:
     an anonymous shared mapping made before the fork: no name, nothing left behind by a kill)
     that the loop fills and the child reads on its own, every :data:`POLL_S`; everything else
     (opening, events, frames, rare rows, flush, close) comes down one pipe, each message saying
-    how many rows of its log come before it. The child ignores SIGINT/SIGTERM (Ctrl-C reaches
-    the whole process group: the loop's process handles it and closes its recorder) and, when
-    the pipe reaches EOF (the loop's process died), writes every row the loop committed and
-    finalizes every open log."""
+    how many rows of its log come before it. The child runs in a session and process group of
+    its own (:func:`_own_session`) and ignores SIGINT/SIGTERM (the loop's process handles them
+    and closes its recorder) and, when the pipe reaches EOF (the loop's process died), writes
+    every row the loop committed and finalizes every open log."""
 
     SLOTS = 8  # logs open at once per process with a ring (more: the inline writer)
     SLOT_BYTES = 4 << 20  # ~3,700 rows of a 6-joint, 4-point run (1.1 KB a row)

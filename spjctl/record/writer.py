@@ -514,8 +514,9 @@ class _LogWriter:
         Each row's JSON is a fixed template with its numbers put in, and the numbers of each
         array (q, s, ..., the link rotations of ``/tf``) are formatted for the whole block by one
         orjson call: no dict, no per-array call, no Python float per number. Measured on the
-        180 deg held run's rows (writer alone): 27.8 us a row through :meth:`row`, 12 us
-        here, of which the SDK's four log() calls ~6.5 us. A row with a number that is not
+        180 deg held run's rows (writer alone, one block, load ~1.8): 25.6 us a row through
+        :meth:`row`, 17.8 us here, of which the SDK's four log() calls ~8 us
+        (``tools/writer_against.py``; docs/BENCHMARKS.md). A row with a number that is not
         finite (left out of the JSON: :func:`clean`'s work), the log's first row (the statics
         come first) and a block of fewer than :attr:`SMALL_BLOCK` rows (the block's own work,
         ~60 us, would cost more than it saves) go through :meth:`row` itself."""
