@@ -109,7 +109,10 @@ def test_no_import_circles() -> None:
 
 
 def test_the_cli_is_imported_by_nothing() -> None:
-    assert _importers("spjctl.cli") <= {"spjctl.__main__"}
+    """Nothing outside the CLI package (spjctl/cli/) imports it, but ``python -m spjctl``."""
+    outside = {m for m in _importers("spjctl.cli") if m != "spjctl.cli" and not m.startswith("spjctl.cli.")}
+    assert outside <= {"spjctl.__main__"}
+    assert "spjctl.cli.edge" in MODS and "spjctl.cli" in _importers("spjctl.cli.edge")  # the walk sees the package
     assert _importers("spjctl.experiments.frontend") <= {"spjctl.cli"}
 
 

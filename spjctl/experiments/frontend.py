@@ -1,6 +1,6 @@
 """Terminal side of ``spjctl batch`` and ``spjctl sweep``: two thin front ends of one engine.
 
-Exit codes as in cli.py: 0 the experiment ran (a run that did not converge is
+Exit codes as in spjctl.cli: 0 the experiment ran (a run that did not converge is
 a result, reported NC), 1 an episode failed in the machinery (exception,
 crashed worker) or the Dask cluster was lost, 2 bad input, 130 interrupted.
 """

@@ -1,0 +1,135 @@
+"""``spjctl run``: one episode on a driver, recorded; its outcome as a table, JSON or a one-line failure."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from spjctl.cli.edge import (
+    EXIT_FAIL,
+    EXIT_INTERRUPT,
+    console,
+    err_console,
+    fail_input,
+    is_input_error,
+    resolve_config,
+)
+from spjctl.config import ConfigError, clip
+
+
+def unconfirmed_stop(stop: dict | None) -> str:
+    """What to tell the user when the Stop was not acknowledged (safety_stop: stop_delivered false)."""
+    why = (stop or {}).get("stop_error")
+    tail = f" (last Stop error: {clip(why, 200)})" if why else ""
+    return (f"Stop NOT confirmed: the arm may still be moving, use the emergency stop{tail}")
+
+
+def metrics_table(title: str, result_reason: str, detail: str, m: dict, dt: float) -> Table:
+    t = Table(title=title, show_header=True, header_style="bold")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    ok = result_reason in ("converged", "settled")  # settled: at a noisy camera's floor (spjctl.loop)
+    t.add_row("outcome", f"[{'green' if ok else 'red'}]{result_reason}[/] ({detail})")
+    t.add_row("iterations (RFM)", f"{m['iterations']} ({m['rfm_iterations']})")
+    coarse = m.get("coarse_iterations")
+    t.add_row("iterations to |e|₂ < 1e-2", "-" if coarse is None else str(coarse))
+    t.add_row("time simulated", f"{m['iterations'] * dt:.2f} s")
+    t.add_row("max |q̇| commanded", f"{m['max_qdot_cmd']:.4g} rad/s (joint {m['max_qdot_cmd_joint']})")
+    t.add_row("max |q̇| applied", f"{m['max_qdot_applied']:.4g} rad/s (joint {m['max_qdot_applied_joint']})")
+    t.add_row("peak joint energy Σq̇²", f"{m['peak_energy']:.4g}")
+    t.add_row("max condition number", f"{m['max_cond']:.4g}")
+    t.add_row("camera retreat / advance", f"{m['retreat_m'] * 1e3:.3f} / {m['advance_m'] * 1e3:.3f} mm")
+    t.add_row("final |e|₂", f"{m['final_error_norm']:.3g}")
+    fe_t, fe_r = m["final_translation_mm"], m["final_rotation_deg"]
+    if fe_t is not None and not (isinstance(fe_t, float) and math.isnan(fe_t)):
+        t.add_row("final pose error", f"{fe_t:.4f} mm, {fe_r:.4f}°")
+    if m.get("tie_break_iterations"):
+        t.add_row("tie-break steps (180° equilibrium)", str(m["tie_break_iterations"]))
+    return t
+
+
+def run_command(config: Path | None, set_: list[str] | None, driver: str | None, log: Path | None, no_record: bool,
+                dry_run: bool, overwrite: bool, quiet: bool, json_: bool, live: str | None) -> None:
+    """The body of ``spjctl run`` (its options and help: :func:`spjctl.cli.run`)."""
+    from spjctl.driver import UnknownDriverError
+    from spjctl.episode import run_episode, terminate_as_interrupt
+    from spjctl.loop import stop_confirmed
+    from spjctl.record.recorder import LogBusyError, LogCreateError, LogExistsError
+
+    extra = []
+    if driver:
+        extra.append(f"driver={driver}")
+    if no_record:
+        extra.append("record.enabled=false")
+    if dry_run:
+        extra.append("dry_run=true")
+    address = None
+    if live is not None:
+        from spjctl.record.live import LiveAddressError, check_address, parse_address
+
+        if no_record:
+            raise fail_input("--live streams what is recorded: it cannot go with --no-record")
+        try:
+            address = parse_address(live)
+            check_address(*address, "--live")
+        except LiveAddressError as exc:
+            raise fail_input(str(exc)) from None
+        set_ = ["loop.realtime=true", *(set_ or [])]  # watchable; a --set of the user's wins
+    cfg = resolve_config(config, set_, extra)
+    if address is not None:
+        err_console.print(
+            f"live: ws://{address[0]}:{address[1]} (Foxglove: Open connection -> Foxglove WebSocket)", highlight=False
+        )
+    from spjctl.record.recorder import LiveServerError
+
+    try:
+        with terminate_as_interrupt():
+            result, path = run_episode(cfg, log, overwrite=overwrite, live=address)
+    except LiveServerError as exc:
+        raise fail_input(str(exc)) from None
+    except (LogExistsError, LogBusyError, LogCreateError) as exc:
+        raise fail_input(str(exc)) from None
+    except UnknownDriverError as exc:
+        raise fail_input(str(exc)) from None
+    except ConfigError as exc:
+        raise fail_input(str(exc)) from None
+    except KeyboardInterrupt as exc:
+        stop = getattr(exc, "spjctl_stop", None)
+        said = "arm stopped" if stop_confirmed(stop) else unconfirmed_stop(stop)
+        err_console.print(f"[yellow]interrupted ({str(exc) or 'SIGINT'}); {said}, log finalized[/]",
+                          highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_INTERRUPT) from None
+    except Exception as exc:
+        stop = getattr(exc, "spjctl_stop", None)
+        if is_input_error(exc) or stop_confirmed(stop):
+            raise  # the edge says it in one line
+        err_console.print(f"[red]run failed: error[/] ({type(exc).__name__}: {clip(exc, 300)}); "
+                          f"{unconfirmed_stop(stop)}", highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_FAIL) from None
+    if json_:
+        import orjson
+
+        doc = {"reason": result.reason, "detail": result.detail, "succeeded": result.succeeded,
+               "stop_confirmed": result.stop_confirmed,
+               "metrics": result.metrics.to_dict(), "timing": result.timing, "log": str(path) if path else None}
+        typer.echo(orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY).decode())
+    elif not quiet:
+        title = f"{cfg.driver} · {cfg.controller.law} · roll {cfg.scenario.roll_deg:g}°"
+        console.print(metrics_table(title, result.reason, result.detail, result.metrics.to_dict(), cfg.loop.dt))
+        if result.timing is not None:  # fixed-rate loop (spjctl.rate): period, jitter, overruns
+            from spjctl.rate import TimingStats
+
+            console.print(f"loop timing: {TimingStats(**result.timing).summary()}", highlight=False)
+        if path:
+            console.print(f"log: {path}")
+    if not result.succeeded:
+        said = "" if result.stop_confirmed else f"; {unconfirmed_stop(result.stop)}"
+        err_console.print(f"[red]run failed: {result.reason}[/] ({result.detail}){said}",
+                          highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_FAIL)
+    if not result.stop_confirmed:  # converged, but the final Stop was never acknowledged
+        err_console.print(f"[red]{unconfirmed_stop(result.stop)}[/]", highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_FAIL)
