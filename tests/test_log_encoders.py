@@ -360,6 +360,23 @@ def test_a_float32_array_with_a_nan_is_left_out_and_finite_ones_logged(tmp_path:
     assert None not in o0.values() and None not in o1.values()  # (a NaN written by JSON would read as null)
 
 
+def test_reasons_after_rows_the_ring_cannot_carry_keep_their_names(tmp_path: Path) -> None:
+    """Rows of another dtype (the slow way) between rows through the ring: the reason strings of
+    the ring's rows, told to the writer by id, still decode to their names."""
+    p = tmp_path / "reasons.mcap"
+    with McapRecorder(p, _cfg("record.image_every=0"), _info(urdf=None)) as rec:
+        for k, (dtype, reason) in enumerate([(np.float32, ""), (np.float32, ""), (np.float64, "occluded"),
+                                             (np.float32, "occluded"), (np.float64, "lost"), (np.float64, "")]):
+            r = _rec(k, 0.125 * k, S_STAR, valid=not reason)
+            r.obs.reason = reason
+            r.obs.Z = r.obs.Z.astype(dtype)
+            rec.iteration(r)
+    obs = [m for _, m in _by_topic(p)["/spjctl/observation"]]
+    assert [(o["k"], o["reason"], o["valid"]) for o in obs] == [
+        (0, "", True), (1, "", True), (2, "occluded", False), (3, "occluded", False), (4, "lost", False),
+        (5, "", True)]
+
+
 def test_empty_arrays_are_logged_empty(tmp_path: Path) -> None:
     """A camera that sees no feature (s and Z of size 0): the row goes the slow way and its arrays
     are [] in the message, not absent."""
@@ -457,3 +474,56 @@ def test_a_frame_the_jpeg_encoder_refuses_is_left_out(tmp_path: Path) -> None:
     assert [t for t, _ in msgs["/camera/image"]] == [500_000_000]
     assert [m["k"] for _, m in msgs["/spjctl/observation"]] == [0, 1]
     assert [t for t, _ in msgs["/camera/annotations"]] == [500_000_000]
+
+
+def _rot(axis: Any, angle: float) -> np.ndarray:
+    """Rodrigues' rotation matrix (the test's own)."""
+    x, y, z = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * k @ k
+
+
+def _rpy(r: float, p: float, y: float) -> np.ndarray:
+    return _rot((0, 0, 1), y) @ _rot((0, 1, 0), p) @ _rot((1, 0, 0), r)  # URDF: Rz(yaw) Ry(pitch) Rx(roll)
+
+
+def _quat_matrix(r: dict[str, float]) -> np.ndarray:
+    x, y, z, w = r["x"], r["y"], r["z"], r["w"]
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+TILTED = """<robot name="tilted">
+  <link name="base_link"/><link name="link1"/><link name="camera"/>
+  <joint name="j1" type="revolute"><parent link="base_link"/><child link="link1"/>
+    <origin xyz="0.1 0.2 0.5" rpy="0.3 -0.4 0.5"/><axis xyz="1 2 3"/></joint>
+  <joint name="j2" type="continuous"><parent link="link1"/><child link="camera"/>
+    <origin xyz="0.25 0 0" rpy="-0.7 0.2 1.1"/><axis xyz="0 -1 0.5"/></joint>
+</robot>"""
+
+
+def test_a_block_of_rows_draws_every_link_as_origin_then_its_turn_about_its_axis(tmp_path: Path) -> None:
+    """30 iterations through the ring, encoded as one block (no check in between: one flush period
+    of run time is never reached), each link's rotation against R(origin rpy) R(axis, q), and the
+    target's transform on each message."""
+    p = tmp_path / "tilted.mcap"
+    qs = [(0.1 * k - 1.2, 2.5 - 0.17 * k) for k in range(30)]
+    with McapRecorder(p, _cfg("record.image_every=0"), _info(urdf=TILTED)) as rec:
+        for k, q in enumerate(qs):
+            rec.iteration(_rec(k, 0.01 * k, S_STAR, q=q))
+    tf = _by_topic(p)["/tf"]
+    assert len(tf) == 30
+    origins = [((0.3, -0.4, 0.5), (1, 2, 3), {"x": 0.1, "y": 0.2, "z": 0.5}),
+               ((-0.7, 0.2, 1.1), (0, -1, 0.5), {"x": 0.25, "y": 0.0, "z": 0.0})]
+    for k, (t, m) in enumerate(tf):
+        assert t == round(0.01 * k * 1e9)
+        names = [(x["parent_frame_id"], x["child_frame_id"]) for x in m["transforms"]]
+        assert names == [("world", "base_link"), ("base_link", "link1"), ("link1", "camera"), ("world", "target")]
+        for j, (rpy, axis, xyz) in enumerate(origins):
+            link = m["transforms"][1 + j]
+            assert link["translation"] == pytest.approx(xyz, abs=1e-15)
+            want = _rpy(*rpy) @ _rot(axis, qs[k][j])
+            assert np.abs(_quat_matrix(link["rotation"]) - want).max() < 1e-12, (k, j)
+            assert link["timestamp"] == {"sec": 0, "nsec": round(0.01 * k * 1e9)}
+        assert m["transforms"][3]["translation"] == {"x": 0.5, "y": 0.25, "z": 2.0}

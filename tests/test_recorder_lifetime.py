@@ -26,7 +26,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -536,3 +536,84 @@ def test_a_row_too_wide_for_a_writer_slot_is_refused_and_the_slots_stay_usable(t
         for r in recs:
             r.close()
     assert all(_ks(tmp_path / f"s{i}.mcap") == [0] for i in range(mod._WriterProcess.SLOTS))
+
+
+# -- in this process (what mutation testing can see: the forked parts above run in children) ---------
+class _SpyServer:
+    """Stands in for spjctl.record.live.LiveServer (the real one: test_live_inline above, in a
+    forked child, and tests/test_live.py) to see, in the test's own process, what the inline
+    writer gives it: its address, the channels advertised at once, every message, the stop."""
+
+    made: ClassVar[list[_SpyServer]] = []
+
+    def __init__(self, host: str, port: int, eager: tuple[str, ...] = ()) -> None:
+        self.host, self.port, self.eager = host, port, eager
+        self.sent: list[tuple[str, int, bytes]] = []
+        self.stopped = False
+        _SpyServer.made.append(self)
+
+    def log(self, topic: str, ns: int, payload: bytes) -> None:
+        self.sent.append((topic, ns, payload))
+
+    def stop(self) -> None:
+        self.stopped = True
+
+
+def test_the_inline_writer_gives_the_live_server_every_message_the_file_gets(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from spjctl.record import live
+
+    monkeypatch.setattr(live, "LiveServer", _SpyServer)
+    _SpyServer.made = []
+    p = tmp_path / "spy.mcap"
+    rec = McapRecorder(p, _cfg("inline"), _info(), live=("127.0.0.2", 9876))
+    for k in range(20):  # a block of ring rows (and the first row, which goes row by row)
+        r = _rec(k, 0.01 * k)
+        if k % 5 == 4:
+            r.out, r.eJe, r.applied = None, None, np.zeros(2)  # a held step
+        rec.iteration(r)
+    rec.event(0.25, "end", {"reason": "converged"})
+    rec.close()
+    (srv,) = _SpyServer.made
+    assert (srv.host, srv.port) == ("127.0.0.2", 9876) and srv.stopped
+    assert set(srv.eager) == {T_OBS, "/spjctl/controller", "/spjctl/command", "/spjctl/events", "/tf"}
+    with open(p, "rb") as f:
+        in_file = [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert sorted(srv.sent) == sorted(in_file) and len(in_file) > 60
+
+
+def test_the_fork_hook_makes_every_open_recorder_a_copy_that_writes_nothing(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """What os.register_at_fork runs in a child, run here on a recorder of this test's own: the
+    copy refuses (once), and its close finalizes nothing (the file stays as the parent left it)."""
+    import weakref
+
+    monkeypatch.setattr(recorder_mod, "_OPEN", weakref.WeakSet())
+    p = tmp_path / "copy.mcap"
+    rec = McapRecorder(p, _cfg("inline"), _info())
+    rec.iteration(_rec(0, 0.0))
+    rec.event(0.0, "safety_stop", {"reason": "test"})  # on disk now
+    size = p.stat().st_size
+    recorder_mod._after_fork_in_child()
+    with pytest.raises(RecordError) as e:
+        rec.iteration(_rec(1, 0.5))
+    assert str(e.value) == f"{p}: a forked child cannot write its parent's log"
+    rec.event(0.5, "end", {"reason": "copy"})
+    rec.close()  # said once; the parent's file untouched
+    assert p.stat().st_size == size
+    data = read_log(p)
+    assert not data.complete and [o["k"] for o in data.topic(T_OBS)] == [0]
+
+
+def test_a_log_deleted_is_noticed_after_an_event_with_the_writer_process(tmp_path: Path,
+                                                                         own_writer: None) -> None:
+    """No periodic check (one run time, a 100 s flush period): the event's hand-off looks at the
+    file, and the next iteration says it."""
+    p = tmp_path / "ev.mcap"
+    rec = McapRecorder(p, _cfg("process", "record.flush_period_s=100"), _info())
+    rec.iteration(_rec(0, 0.0))
+    p.unlink()
+    rec.event(0.0, "mode_switch", {"k": 0, "from": 1, "to": 2})
+    with pytest.raises(RecordError, match=r"ev\.mcap: the log file was deleted while recording"):
+        rec.iteration(_rec(1, 0.0))
+    rec.close()
