@@ -58,7 +58,8 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
         ["tests/test_recording.py", "tests/test_recording_writer.py", "tests/test_log_complete.py",
          "tests/test_log_messages.py", "tests/test_recover.py", "tests/test_ring_rows.py",
          "tests/test_writer_process.py", "tests/test_log_encoders.py", "tests/test_recorder_lifetime.py",
-         "tests/test_recording_ring.py", "tests/test_rows_block.py"],
+         "tests/test_recording_ring.py", "tests/test_rows_block.py",
+         "tests/test_log_blocks.py"],
     ),
     # replay, and the scan under read_log/recover that survives damage
     "replay": (

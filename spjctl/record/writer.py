@@ -313,7 +313,6 @@ def _obs_templates() -> dict[int, bytes]:
 
 
 _OBS_OPTIONAL = F_CMO | F_EJE | F_CMO_TRUE
-_OBS_TEMPLATES = _obs_templates()
 _CMD_TEMPLATE = b'{"k":%d,"t":%s,"qdot_cmd":[%s],"qdot_applied":[%s]}'
 _TF_ROOT = (b'{"timestamp":' + STAMP + b',"parent_frame_id":"world","child_frame_id":%s,'
             b'"translation":{"x":0.0,"y":0.0,"z":0.0},"rotation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}},')
@@ -373,6 +372,8 @@ class _LogWriter:
                                b'"err_norm":%s,"err_inf":%s,"cond":%s,"rank":%d,"tie_break":%s,"held":false}')
         self._held_template = (b'{"k":%d,"t":%s,"law":' + law_j + b',"held":true,"unset":'
                                + orjson.dumps(list(_HELD_FIELDS)) + b"}")
+        # Made per log, not at import: 8 small templates, and mutation testing can see them made.
+        self._obs_templates = _obs_templates()
         self._enc: tuple[list[str], dict[int, bytes], dict[int, bytes]] | None = None
         self._live: Any = None
         live = (viz or {}).get("live")
@@ -549,7 +550,7 @@ class _LogWriter:
         if enc is None or enc[0] is not reasons:
             enc = self._enc = (reasons, {}, {})
         reason_j, mode_j = enc[1], enc[2]
-        obs_t, ctrl_t, held_t, cmd_t = _OBS_TEMPLATES, self._ctrl_template, self._held_template, _CMD_TEMPLATE
+        obs_t, ctrl_t, held_t, cmd_t = self._obs_templates, self._ctrl_template, self._held_template, _CMD_TEMPLATE
         off = self._off
         trail = viz.trails_on and viz.intr is not None
         live = self._live is not None
@@ -568,7 +569,7 @@ class _LogWriter:
             ns = times[i] + off
             rj = reason_j.get(rid)
             if rj is None:
-                rj = reason_j[rid] = orjson.dumps(reasons[rid]).replace(b"%", b"%%")
+                rj = reason_j[rid] = orjson.dumps(reasons[rid])  # an argument: not %-escaped
             opt = fl & _OBS_OPTIONAL
             args: list[Any] = [k, tt, q_t[i], s_t[i], z_t[i]]
             if opt & F_CMO:
