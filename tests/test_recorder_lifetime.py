@@ -331,11 +331,13 @@ def _watch_live(port: int, rec: McapRecorder, ks: range) -> tuple[set[str], list
     pytest.importorskip("websockets")
     from websockets.sync.client import connect
 
-    with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=5) as ws:
+    # (Generous bounds, no timing asserted: under mutation testing on a loaded machine a forked
+    # child's server took over 5 s to answer its first handshake.)
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=60) as ws:
         assert ws.subprotocol == "foxglove.sdk.v1"
         channels: dict[str, int] = {}
         while "/spjctl/events" not in channels:
-            msg = json.loads(ws.recv(timeout=5))
+            msg = json.loads(ws.recv(timeout=60))
             if msg["op"] == "advertise":
                 channels |= {c["topic"]: c["id"] for c in msg["channels"]}
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels[T_OBS]}]}))
@@ -344,7 +346,7 @@ def _watch_live(port: int, rec: McapRecorder, ks: range) -> tuple[set[str], list
             rec.iteration(_rec(k, 0.5 * k))  # half a flush period each: the rows go out at once
         got: list[dict[str, Any]] = []
         while not got or got[-1]["k"] < ks[-1]:
-            m = ws.recv(timeout=10)
+            m = ws.recv(timeout=60)
             if isinstance(m, bytes):
                 op, sub = m[0], int.from_bytes(m[1:5], "little")
                 assert (op, sub) == (1, 7)  # message data, on our subscription
