@@ -735,12 +735,19 @@ def _ring_rows(cfg: RunConfig) -> tuple[Any, list[np.ndarray], list[str], dict[s
 
 def _writer_side_us(cfg: RunConfig, path: Path, repeat: int) -> float:
     """The writer process's work per iteration (ring rows to messages, JSON, /tf, foxglove-sdk's
-    MCAP writer, zstd, file), on the rows of one recorded run, timed alone: it runs on another
-    core than the loop, and must stay below a loop iteration to keep up."""
+    MCAP writer, zstd, file), on the rows of one recorded run in the blocks one wake-up of the
+    process finds, timed alone: it runs on another core than the loop, and must stay below a loop
+    iteration to keep up."""
     from spjctl.record import writer
+    from spjctl.record.process import POLL_S
 
     layout, blocks, reasons, viz = _ring_rows(cfg)
     n = sum(len(b) for b in blocks)
+    # In blocks as the writer process finds them, one per wake-up (every POLL_S at ~100 us an
+    # iteration), not the whole run at once: its block encoder costs less per row on more rows.
+    rows = np.concatenate(blocks)
+    step = max(1, round(POLL_S / 100e-6))
+    blocks = [rows[i : i + step] for i in range(0, n, step)]
 
     def one() -> float:
         lw = writer._LogWriter(path, cfg.controller.law, {}, viz)
