@@ -815,3 +815,15 @@ def test_feedback_jump_names_the_worst_joint_when_it_is_not_the_first() -> None:
     with pytest.raises(SafetyStop) as e:
         g.check_feedback(reading(DT, [1.5 * b1, 0.0, 3 * b3]), 4)
     assert e.value.detail.startswith("joint 3 moved")
+
+
+def test_a_zero_speed_limit_scales_without_a_numpy_warning() -> None:
+    # |0.1| / 0 = inf and 0 / 0 = NaN are expected there: nothing is printed on the user's terminal
+    import warnings
+
+    cfg = load_config(None, [f"loop.dt={DT}"])
+    g = Supervisor(cfg, _arm_with(qdot_max=np.array([1.0, 0.0, 2.0])), Events())  # type: ignore[arg-type]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert g.limit(np.array([0.0, 0.1, 0.0]), obs([0, 0, 0])).tolist() == [0.0, 0.0, 0.0]
+        assert g.limit(np.array([0.5, 0.0, 0.0]), obs([0, 0, 0])).tolist() == [0.5, 0.0, 0.0]
