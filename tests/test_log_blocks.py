@@ -100,7 +100,7 @@ def test_rows_at_times_beyond_int64_nanoseconds_in_a_block(tmp_path: Path) -> No
     """A clock of 1e10 s (317 years: 1e19 ns, past what int64 holds, within MCAP's u64 log time):
     each row is logged at its time, exactly as a single row is."""
     p = tmp_path / "late.mcap"
-    times = [1e10 + 2.0 * k for k in range(12)]
+    times = [1e10 + 0.0078125 * k for k in range(12)]  # (within half a flush period: one block)
     with McapRecorder(p, _cfg("record.image_every=0"), _info(urdf=None)) as rec:
         for k, t in enumerate(times):
             rec.iteration(_rec(k, t, S_STAR))

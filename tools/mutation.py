@@ -88,6 +88,10 @@ DESELECT = [
     "tests/test_safety.py::test_signal_to_a_running_spjctl_stops_the_arm_once",
     "tests/test_safety.py::test_a_second_ctrl_c_during_the_stop_waits_until_it_is_done",
     "tests/test_kill.py",
+    # Under mutmut, the foxglove server this test starts in a forked child never answers the
+    # handshake (it does in the suite); test_the_inline_writer_gives_the_live_server... covers the
+    # inline writer's wiring in the test's own process, where mutmut sees it.
+    "tests/test_recorder_lifetime.py::test_live_inline",
 ]
 
 # Lines that only build a message for people: a string literal with a space in it, or an
