@@ -493,6 +493,18 @@ def _repo_root() -> Path:
     return Path(__file__).resolve().parent.parent
 
 
+def run_in_tree(tree: Path, code: str, *args: str, timeout: float = 600) -> dict[str, Any]:
+    """Run ``code`` with a fresh interpreter on ``tree``'s sources (a work tree, or REV's from
+    :func:`revision_tree`) and return the JSON object its last line of output prints; a failure is
+    one line naming the tree."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "MPLBACKEND": "Agg"}
+    got = subprocess.run([sys.executable, "-c", code, *args], cwd=tree, env=env, capture_output=True, text=True,
+                         timeout=timeout)
+    if got.returncode != 0:
+        raise SystemExit(f"{tree}: {(got.stderr.strip().splitlines() or ['failed'])[-1]}")
+    return json.loads(got.stdout.strip().splitlines()[-1])
+
+
 def revision_tree(rev: str) -> tuple[str, Path]:
     """(full commit, a directory holding that commit's files), extracted once with ``git archive``.
 

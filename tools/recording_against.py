@@ -14,10 +14,8 @@ public API (``McapRecorder``, ``run_loop``) is used, so any revision with the wr
 
 from __future__ import annotations
 
-import json
 import os
 import statistics
-import subprocess
 import sys
 from pathlib import Path
 
@@ -59,23 +57,24 @@ print(json.dumps({"null_us": statistics.median(nulls) * 1e6, "recording_us": sta
 
 
 def _round(tree: Path) -> dict[str, float]:
-    env = {**os.environ, "PYTHONPATH": str(tree), "MPLBACKEND": "Agg"}
-    out = subprocess.run([sys.executable, "-c", _WORKER], cwd=tree, env=env, capture_output=True, text=True,
-                         timeout=600)
-    if out.returncode != 0:
-        raise SystemExit(f"{tree}: {(out.stderr.strip().splitlines() or ['failed'])[-1]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    from spjctl.bench import run_in_tree
+
+    return run_in_tree(tree, _WORKER)
 
 
 def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-    from spjctl.bench import revision_tree
+    from spjctl.bench import BenchInputError, revision_tree
 
     if len(sys.argv) < 2:
         raise SystemExit(__doc__)
     rev = sys.argv[1]
     rounds = int(sys.argv[2]) if len(sys.argv) > 2 else 4
-    sha, before = revision_tree(rev)
+    try:
+        sha, before = revision_tree(rev)
+    except BenchInputError as exc:
+        print(f"recording_against: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     trees = {"this tree": Path(__file__).resolve().parent.parent, f"{rev} ({sha[:10]})": before}
     got: dict[str, list[dict[str, float]]] = {k: [] for k in trees}
     load0 = os.getloadavg()

@@ -14,11 +14,9 @@ medians over the rounds and the load average before and after. The revision's fi
 
 from __future__ import annotations
 
-import json
 import os
 import pickle
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -47,12 +45,9 @@ print(json.dumps(out))
 
 
 def _round(tree: Path, rows_file: Path) -> dict[str, float]:
-    env = {**os.environ, "PYTHONPATH": str(tree), "MPLBACKEND": "Agg"}
-    got = subprocess.run([sys.executable, "-c", _WORKER, str(rows_file)], cwd=tree, env=env, capture_output=True,
-                         text=True, timeout=600)
-    if got.returncode != 0:
-        raise SystemExit(f"{tree}: {(got.stderr.strip().splitlines() or ['failed'])[-1]}")
-    return json.loads(got.stdout.strip().splitlines()[-1])
+    from spjctl.bench import run_in_tree
+
+    return run_in_tree(tree, _WORKER, str(rows_file))
 
 
 def main() -> None:
@@ -65,7 +60,11 @@ def main() -> None:
         raise SystemExit(__doc__)
     rev = sys.argv[1]
     rounds = int(sys.argv[2]) if len(sys.argv) > 2 else 4
-    sha, before = bench.revision_tree(rev)
+    try:
+        sha, before = bench.revision_tree(rev)
+    except bench.BenchInputError as exc:
+        print(f"writer_against: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     cfg = bench._episode_cfg([f"loop.max_iterations={bench.RECORDING_HELD_ITERATIONS}", "loop.threshold=1e-300"])
     layout, blocks, reasons, viz = bench._ring_rows(cfg)
     rows = np.concatenate(blocks)
