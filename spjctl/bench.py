@@ -505,6 +505,27 @@ def run_in_tree(tree: Path, code: str, *args: str, timeout: float = 600) -> dict
     return json.loads(got.stdout.strip().splitlines()[-1])
 
 
+def against_args(argv: list[str], usage: str, name: str, rounds: int = 4) -> tuple[str, int, str, Path]:
+    """``REV [ROUNDS]`` of a paired tool's command line (tools/*_against.py): REV, the rounds, REV's
+    full hash and its tree. Bad input is one line naming the tool, exit 2."""
+    if len(argv) < 1:
+        print(usage, file=sys.stderr)
+        raise SystemExit(2)
+    try:
+        if len(argv) > 1:
+            rounds = int(argv[1])
+            if rounds < 1:
+                raise ValueError
+        sha, tree = revision_tree(argv[0])
+    except BenchInputError as exc:  # (a ValueError too: first)
+        print(f"{name}: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except ValueError:
+        print(f"{name}: ROUNDS must be a whole number >= 1 (got {argv[1]!r})", file=sys.stderr)
+        raise SystemExit(2) from None
+    return argv[0], rounds, sha, tree
+
+
 def revision_tree(rev: str) -> tuple[str, Path]:
     """(full commit, a directory holding that commit's files), extracted once with ``git archive``.
 

@@ -74,3 +74,16 @@ def test_loop_breakdown_has_the_once_per_episode_costs() -> None:
     assert len(once) == 2 and all("÷ 177 iterations" in k for k in once)
     assert [k for k in bd if k.startswith("full law's extra")]
     assert all(isinstance(v, float) and math.isfinite(v) for v in bd.values())
+
+
+def test_against_args_of_the_paired_tools_refuse_bad_input_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    from spjctl.bench import against_args
+
+    for argv, said in (([], "usage"), (["HEAD", "x"], "ROUNDS must be a whole number >= 1 (got 'x')"),
+                       (["HEAD", "0"], "got '0'"), (["no-such-rev"], "not a commit")):
+        with pytest.raises(SystemExit) as e:
+            against_args(argv, "usage", "tool")
+        assert e.value.code == 2
+        assert said in capsys.readouterr().err
+    rev, rounds, sha, tree = against_args(["HEAD", "3"], "usage", "tool")
+    assert (rev, rounds, len(sha)) == ("HEAD", 3, 40) and tree.is_dir()

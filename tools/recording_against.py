@@ -64,17 +64,9 @@ def _round(tree: Path) -> dict[str, float]:
 
 def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-    from spjctl.bench import BenchInputError, revision_tree
+    from spjctl.bench import against_args
 
-    if len(sys.argv) < 2:
-        raise SystemExit(__doc__)
-    rev = sys.argv[1]
-    rounds = int(sys.argv[2]) if len(sys.argv) > 2 else 4
-    try:
-        sha, before = revision_tree(rev)
-    except BenchInputError as exc:
-        print(f"recording_against: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
+    rev, rounds, sha, before = against_args(sys.argv[1:], __doc__ or "", "recording_against")
     trees = {"this tree": Path(__file__).resolve().parent.parent, f"{rev} ({sha[:10]})": before}
     got: dict[str, list[dict[str, float]]] = {k: [] for k in trees}
     load0 = os.getloadavg()

@@ -56,15 +56,7 @@ def main() -> None:
 
     from spjctl import bench
 
-    if len(sys.argv) < 2:
-        raise SystemExit(__doc__)
-    rev = sys.argv[1]
-    rounds = int(sys.argv[2]) if len(sys.argv) > 2 else 4
-    try:
-        sha, before = bench.revision_tree(rev)
-    except bench.BenchInputError as exc:
-        print(f"writer_against: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
+    rev, rounds, sha, before = bench.against_args(sys.argv[1:], __doc__ or "", "writer_against")
     cfg = bench._episode_cfg([f"loop.max_iterations={bench.RECORDING_HELD_ITERATIONS}", "loop.threshold=1e-300"])
     layout, blocks, reasons, viz = bench._ring_rows(cfg)
     rows = np.concatenate(blocks)
