@@ -273,6 +273,17 @@ class AnalyticCamera:
         if cMo_true is None:
             cMo_true = inv_h(fMc) @ fMo
         s, Z = project(cMo_true, self.points_o)
+        return self.observe_projected(s, Z, cMo_true)
+
+    @property
+    def pixel_map(self) -> tuple[Array, Array]:
+        """(scale, offset): pixels uv = s scale + offset, as :meth:`observe_projected` maps them."""
+        return self._scale, self._offset
+
+    def observe_projected(self, s: Array, Z: Array, cMo_true: Array, uv: Array | None = None) -> CameraReading:
+        """:meth:`observe` of points already projected from cMo_true (``spjctl.target.project``):
+        ``uv`` = s scale + offset (:attr:`pixel_map`) when the caller computed it too (the
+        simulator's compiled view, :mod:`spjctl.native`)."""
         if any(z <= 0.0 for z in Z.tolist()):  # = np.any(Z <= 0.0), without the ufunc overhead
             return CameraReading(s, Z, None, False, "point_behind_camera")
         if self.believed is not None:  # a miscalibrated camera: true pixels, believed K
@@ -299,7 +310,7 @@ class AnalyticCamera:
         if self.pose_source == "truth":
             cMo = cMo_true.copy()  # the caller keeps cMo_true as the ground truth: not shared
         else:
-            cMo = self._pose(s * self._scale + self._offset)
+            cMo = self._pose(s * self._scale + self._offset if uv is None else uv)
             if cMo is None:
                 return CameraReading(s, Z, None, False, "pose_failed")
         # Depths are the true ones, as in ViSP's simulated features; the pose

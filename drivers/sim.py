@@ -30,9 +30,12 @@ from drivers.cameras import AnalyticCamera, SimCamera, camera_intrinsics
 from drivers.inject import Injector
 from drivers.models import SIM_DRIVER_MODELS, RobotModel, get_model
 from drivers.urdf_gen import urdf_path, urdf_text
+from spjctl import native
 from spjctl.config import ConfigError, RunConfig
 from spjctl.driver import DriverInfo, DriverModel, Observation, described_by
 from spjctl.geometry import homogeneous, inv_h
+from spjctl.kinematics import DHChain
+from spjctl.native import dh_params
 from spjctl.target import Target
 
 Array = np.ndarray
@@ -210,6 +213,13 @@ class SimDriver:
         else:
             raise ConfigError(f"camera.kind: {cfg.camera.kind!r} is not available in simulation")
         self._analytic = isinstance(self.camera, AnalyticCamera)
+        # The analytic camera on a DH chain: the iteration's truth in one compiled call when it is
+        # exact here (spjctl.native; the same numbers as the Python path below).
+        self._view: tuple[Array, ...] | None = None
+        if self._analytic and isinstance(self.chain, DHChain) and native.available():
+            scale, offset = self.camera.pixel_map  # type: ignore[attr-defined]
+            self._view = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (
+                dh_params(self.chain), self.chain.tool, self.eMc, self.fMo, self.target.points_o, scale, offset))
 
     def fMc(self, q: Array) -> Array:
         """Camera pose (float64 model): the truth the camera sees from."""
@@ -240,14 +250,20 @@ class SimDriver:
         # One pass over the joints gives the camera pose and eJe at this q; the loop asks for
         # eJe(obs.q) next, which is then a look-up (driver.read and driver.eJe were 66 + 40 us).
         q = self.q
-        fMe, self._eJe = self.chain.fMe_eJe(q)
-        self._eJe_q = q.tolist()  # the key of the cached eJe: eJe(obs.q) is a look-up
-        fMc = fMe @ self.eMc
-        cMo_true = inv_h(fMc) @ self.fMo
-        if self._analytic:  # the analytic camera projects from cMo_true: computed once, here
-            r = self.camera.observe(fMc, self.fMo, cMo_true)
+        got = None if self._view is None else self._compiled_view(q)
+        if got is not None:
+            self._eJe, fMc, cMo_true, s, Z, uv = got
+            self._eJe_q = q.tolist()
+            r = self.camera.observe_projected(s, Z, cMo_true, uv)  # type: ignore[attr-defined]
         else:
-            r = self.camera.observe(fMc, self.fMo)
+            fMe, self._eJe = self.chain.fMe_eJe(q)
+            self._eJe_q = q.tolist()  # the key of the cached eJe: eJe(obs.q) is a look-up
+            fMc = fMe @ self.eMc
+            cMo_true = inv_h(fMc) @ self.fMo
+            if self._analytic:  # the analytic camera projects from cMo_true: computed once, here
+                r = self.camera.observe(fMc, self.fMo, cMo_true)
+            else:
+                r = self.camera.observe(fMc, self.fMo)
         if not self.inject.passthrough:
             r = self.inject(r, fMc, self.fMo)
         return Observation(
@@ -264,6 +280,15 @@ class SimDriver:
             image=r.image,
             corners_px=r.corners_px,
         )
+
+    def _compiled_view(self, q: Array) -> tuple[Array, ...] | None:
+        """(eJe, fMc, cMo_true, s, Z, uv) at q from spjctl.native, None when q is not n contiguous
+        float64 numbers (the Python path then takes it, or refuses it as it always did)."""
+        v = self._view
+        try:
+            return native.view(v[0], q, *v[1:])  # type: ignore[index]
+        except TypeError:
+            return None
 
     def eJe(self, q: Array) -> Array:
         """eJe(q): the one read() computed with the pose when q is the q it read (compared by
