@@ -18,6 +18,7 @@ from typing import Literal, Protocol
 import cv2
 import numpy as np
 
+from spjctl import native
 from spjctl.config import RunConfig
 from spjctl.geometry import inv_h
 from spjctl.target import project
@@ -157,8 +158,10 @@ def solve_pnp(
     180 deg. Detected corners (:mod:`drivers.apriltag`) use SQPnP first: IPPE
     is unstable near fronto-parallel views of noisy corners.
     """
-    obj = np.asarray(points_o, dtype=np.float64)
-    img = np.asarray(uv, dtype=np.float64)
+    # Contiguous: OpenCV's IPPE and SQPnP misread a strided view of (k, 2) points (they failed
+    # where the same points in a fresh array gave the pose).
+    obj = np.ascontiguousarray(points_o, dtype=np.float64)
+    img = np.ascontiguousarray(uv, dtype=np.float64)
     if img.size % 2 or obj.size % 3 or img.size // 2 != obj.size // 3:
         return None  # no solver takes these (OpenCV would refuse them)
     if img.ndim != 2 or img.shape[1] != 2 or obj.ndim != 2 or obj.shape[1] != 3:
@@ -190,6 +193,8 @@ class PoseSolver:
         self.plain = dist is None or not np.any(np.asarray(dist))
         self.pts = self.obj.tolist()
         self.Kl = self.K.tolist()
+        #: spjctl.native.pose_checked when it is in use and there is no distortion, else None.
+        self.checked = native.pose_checked if self.plain and native.available() else None
 
     def __call__(self, img: Array) -> Array | None:
         """cMo from the (k, 2) float64 image points, None if no solver explains them."""
@@ -209,10 +214,19 @@ class PoseSolver:
                 continue
             if not ok:
                 continue
+            R, _ = cv2.Rodrigues(rvec)  # (NaN in, NaN out: the finite test below refuses it)
+            if self.checked is not None:  # the compiled twin of the lines below (no distortion)
+                try:
+                    cMo = self.checked(img, rvec, tvec, R, self.obj, K, self.max_reproj_px)
+                except TypeError:  # image points that are not contiguous float64: the Python lines
+                    pass
+                else:
+                    if cMo is not None:
+                        return cMo
+                    continue
             (a, b, c), t = rvec.ravel().tolist(), tvec.ravel().tolist()
             if not math.isfinite(a + b + c + t[0] + t[1] + t[2]):
                 continue
-            R, _ = cv2.Rodrigues(rvec)
             r9 = R.ravel().tolist()
             if self.plain:
                 err = _reprojection_px(r9, t, self.pts, uvl, self.Kl)

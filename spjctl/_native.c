@@ -265,7 +265,54 @@ static PyObject *py_inv_h(PyObject *self, PyObject *arg) {
     return c;
 }
 
+PyDoc_STRVAR(pose_checked_doc,
+"pose_checked(uv, rvec, tvec, R, points, K, max_px) -> cMo (4, 4) or None\n\n"
+"drivers.cameras.PoseSolver's look at one solvePnP answer (R = Rodrigues(rvec)), without lens\n"
+"distortion: None when the answer is not finite or reprojects a point farther than max_px (or\n"
+"behind the camera), else [R t; 0 0 0 1]. The same operations in the same order as the Python.");
+
+static PyObject *pose_checked(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "pose_checked(uv, rvec, tvec, R, points, K, max_px)");
+        return NULL;
+    }
+    if (!PyArray_Check(args[4]) || PyArray_NDIM((PyArrayObject *)args[4]) != 2 ||
+        PyArray_DIM((PyArrayObject *)args[4], 1) != 3) {
+        PyErr_SetString(PyExc_TypeError, "points: not a (k, 3) array");
+        return NULL;
+    }
+    npy_intp k = PyArray_DIM((PyArrayObject *)args[4], 0);
+    const double *uv, *rv, *tv, *R, *pts, *K;
+    if (!(uv = doubles(args[0], 2 * k, "uv")) || !(rv = doubles(args[1], 3, "rvec")) ||
+        !(tv = doubles(args[2], 3, "tvec")) || !(R = doubles(args[3], 9, "R")) ||
+        !(pts = doubles(args[4], 3 * k, "points")) || !(K = doubles(args[5], 9, "K")))
+        return NULL;
+    double max_px = PyFloat_AsDouble(args[6]);
+    if (max_px == -1.0 && PyErr_Occurred()) return NULL;
+    if (!isfinite(rv[0] + rv[1] + rv[2] + tv[0] + tv[1] + tv[2])) Py_RETURN_NONE;
+    /* _reprojection_px: pin-hole, the largest squared distance, its square root */
+    double fx = K[0], sk = K[1], cx = K[2], fy = K[4], cy = K[5], worst = 0.0;
+    for (npy_intp i = 0; i < k; i++) {
+        double px = pts[3 * i], py = pts[3 * i + 1], pz = pts[3 * i + 2];
+        double z = R[6] * px + R[7] * py + R[8] * pz + tv[2];
+        if (!(z > 0.0)) Py_RETURN_NONE; /* a point behind the camera: the error is inf */
+        double x = (R[0] * px + R[1] * py + R[2] * pz + tv[0]) / z;
+        double y = (R[3] * px + R[4] * py + R[5] * pz + tv[1]) / z;
+        double du = fx * x + sk * y + cx - uv[2 * i], dv = fy * y + cy - uv[2 * i + 1];
+        double d2 = du * du + dv * dv;
+        if (d2 > worst) worst = d2;
+    }
+    if (!(sqrt(worst) <= max_px)) Py_RETURN_NONE;
+    double *M;
+    PyObject *m = new_array(2, 4, 4, &M);
+    if (m == NULL) return NULL;
+    double rows[16] = {R[0], R[1], R[2], tv[0], R[3], R[4], R[5], tv[1], R[6], R[7], R[8], tv[2], 0.0, 0.0, 0.0, 1.0};
+    memcpy(M, rows, sizeof rows);
+    return m;
+}
+
 static PyMethodDef methods[] = {
+    {"pose_checked", (PyCFunction)(void (*)(void))pose_checked, METH_FASTCALL, pose_checked_doc},
     {"fk_jacobian", (PyCFunction)(void (*)(void))fk_jacobian, METH_FASTCALL, fk_jacobian_doc},
     {"view", (PyCFunction)(void (*)(void))view, METH_FASTCALL, view_doc},
     {"mat44", (PyCFunction)(void (*)(void))py_mat44, METH_FASTCALL, mat44_doc},

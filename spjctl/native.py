@@ -136,3 +136,10 @@ def view(params: Array, q: Array, tool: Array, eMc: Array, fMo: Array, points: A
          offset: Array) -> tuple[Any, ...]:
     """(eJe, fMc, cMo, s, Z, uv) of :func:`spjctl._native.view`."""
     return _c.view(params, q, tool, eMc, fMo, points, scale, offset)  # type: ignore[union-attr]
+
+
+def pose_checked(uv: Array, rvec: Array, tvec: Array, R: Array, points: Array, K: Array,
+                 max_px: float) -> Array | None:
+    """drivers.cameras.PoseSolver's look at one solvePnP answer (no lens distortion): cMo, or None
+    when it is not finite or reprojects a point farther than ``max_px``."""
+    return _c.pose_checked(uv, rvec, tvec, R, points, K, max_px)  # type: ignore[union-attr]

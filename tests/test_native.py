@@ -221,3 +221,67 @@ def test_the_twin_is_built_and_in_use_where_a_compiler_is() -> None:
     if os.environ.get("SPJCTL_NATIVE") == "0":
         pytest.skip("switched off by SPJCTL_NATIVE=0")
     assert native.available(), native.status()
+
+
+@needs_twin
+def test_pose_check_is_the_python_check() -> None:
+    """PoseSolver with the compiled look at solvePnP's answer and without it: the same pose (bits)
+    or the same refusal, on exact, noisy, wrong (far off), degenerate, behind-camera and NaN points,
+    and at the reprojection bound itself."""
+    from drivers.cameras import PoseSolver
+    from spjctl.target import square_points
+
+    pts = square_points(0.05)
+    K = np.array([[868.0, 0.0, 320.0], [0.0, 868.0, 240.0], [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(11)
+    for method in ("ippe_square", "ippe", "sqpnp"):
+        for bound in (2.0, 0.5, 1e-9):
+            fast, slow = PoseSolver(pts, K, None, method, bound), PoseSolver(pts, K, None, method, bound)
+            assert fast.checked is not None
+            slow.checked = None
+            cases = []
+            for _ in range(60):
+                cMo = np.eye(4)
+                a = rng.uniform(-math.pi, math.pi)
+                cMo[:3, :3] = [[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]]
+                cMo[:3, 3] = [rng.normal() * 0.05, rng.normal() * 0.05, rng.uniform(0.2, 1.0)]
+                s, _ = project(cMo, pts)
+                uv = s * 868.0 + [320.0, 240.0]
+                cases += [uv, uv + rng.normal(size=uv.shape) * rng.choice([0.3, 3.0, 60.0])]
+            cases += [np.full((4, 2), 100.0), np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [3.0, 3.0]]),
+                      np.array([[1e308, 1e308]] * 4), np.full((4, 2), math.nan)]
+            for uv in cases:
+                uv = np.ascontiguousarray(uv, dtype=np.float64)
+                a, b = fast(uv), slow(uv)
+                assert (a is None) == (b is None), (method, bound, uv.tolist())
+                if a is not None:
+                    assert _bits(a) == _bits(b) and a.flags.writeable and a.flags.c_contiguous
+            # Non-contiguous image points: the Python lines, the same answer as without the twin.
+            strided = np.repeat(np.ascontiguousarray(cases[0]), 2, axis=0)[::2]
+            a, b = fast(strided), slow(strided)
+            assert (a is None) == (b is None) and (a is None or _bits(a) == _bits(b))
+
+
+@needs_twin
+def test_pose_check_refuses_non_finite_and_behind_camera_answers() -> None:
+    """Hand-made solvePnP answers: NaN or Inf in rvec or tvec, a point behind the camera, a sum
+    that overflows, and an exact one at the bound."""
+    from spjctl.target import square_points
+
+    pts = square_points(0.05)
+    K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
+    R = np.eye(3)
+    t = np.array([[0.0], [0.0], [0.5]])
+    uv = np.ascontiguousarray(pts[:, :2] / 0.5 * 800.0 + [320.0, 240.0])
+    zero = np.zeros((3, 1))
+    good = native.pose_checked(uv, zero, t, R, pts, K, 0.0)  # exact: error 0 <= 0
+    assert good is not None and _bits(good[:3, 3]) == _bits(t.ravel()) and np.array_equal(good[:3, :3], R)
+    for rv, tv in (([math.nan, 0, 0], t), ([0, math.inf, 0], t), (zero, [0, math.nan, 0.5]),
+                   (zero, [0, 0, -0.5]), ([1e308, 1e308, 0], t)):
+        got = native.pose_checked(uv, np.array(rv, dtype=np.float64).reshape(3, 1),
+                                  np.array(tv, dtype=np.float64).reshape(3, 1), R, pts, K, 2.0)
+        assert got is None, (rv, tv)
+    shifted = uv.copy()
+    shifted[2, 0] += 3.0  # one point 3 px off: refused at 2 px, taken at 3 px
+    assert native.pose_checked(shifted, zero, t, R, pts, K, 2.0) is None
+    assert native.pose_checked(shifted, zero, t, R, pts, K, 3.0) is not None

@@ -156,3 +156,22 @@ def test_odd_inputs_give_no_pose_or_the_same_pose() -> None:
     assert solve_pnp(P, uv[:, :1], K) is None  # 2 points for 4 model points
     assert solve_pnp(P, np.append(uv.ravel(), 1.0), K) is None  # an odd count
     np.testing.assert_array_equal(solve_pnp(P[:, None, :], uv[:, None, :], K), solve_pnp(P, uv, K))
+
+
+def test_solve_pnp_of_a_strided_view_of_points() -> None:
+    """A (k, 2) view with a row stride (a slice of a bigger array) gives the pose of the same
+    points in a fresh array: OpenCV's IPPE and SQPnP misread such views (they failed)."""
+    from spjctl.target import project, square_points
+
+    pts = square_points(0.05)
+    K = np.array([[868.0, 0.0, 320.0], [0.0, 868.0, 240.0], [0.0, 0.0, 1.0]])
+    cMo = np.eye(4)
+    cMo[:3, 3] = [0.01, 0.02, 0.5]
+    s, _ = project(cMo, pts)
+    uv = s * 868.0 + [320.0, 240.0]
+    strided = np.repeat(uv, 2, axis=0)[::2]
+    assert not strided.flags.c_contiguous
+    for method in ("ippe", "sqpnp", "ippe_square"):
+        got, want = solve_pnp(pts, strided, K, method=method), solve_pnp(pts, uv, K, method=method)
+        assert got is not None and np.array_equal(got, want)
+        assert np.allclose(got, cMo, atol=1e-9)
