@@ -38,6 +38,13 @@ def test_paired_loop_against_head() -> None:
     assert re.fullmatch("[0-9a-f]{40}", out["against_commit"])
     assert out["same_numbers"] == (out["fingerprint"] == out["fingerprint_before"])
     assert out["same_commands"] in (True, False)
+    for key in ("iteration_each", "iteration_recording_each"):  # one iteration's own time, both sides
+        assert 0 < out[f"{key}_us"] < out[f"{key.replace('_each', '')}_us"] * 1.5 and out[f"{key}_before_us"] > 0
+    # HEAD's tree runs the way it runs installed: with its compiled twin when this tree has one.
+    from spjctl import native
+
+    assert out["sim_truth"] == native.status()
+    assert out["sim_truth_before"] == out["sim_truth"]
 
 
 def test_worker_runs_its_own_tree_and_the_fingerprint_sees_a_change(tmp_path: Path) -> None:

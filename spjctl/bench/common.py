@@ -117,6 +117,9 @@ def machine_info() -> dict[str, Any]:
         pass
     if hasattr(os, "getloadavg"):
         info["load_average_start"] = list(os.getloadavg())
+    from spjctl import native
+
+    info["sim_truth"] = native.status()  # the simulator's compiled twin in use, or why not
     return info
 
 
@@ -198,6 +201,36 @@ def against_args(argv: list[str], usage: str, name: str, rounds: int = 4) -> tup
     return argv[0], rounds, sha, tree
 
 
+#: Builds a tree's spjctl._native in place from its setup.py's native_extension() (without the
+#: tree's pyproject.toml, which this interpreter's setuptools may not read: PEP 639 needs >= 77).
+_BUILD_NATIVE = r"""
+import runpy
+from setuptools import Distribution
+from setuptools.command.build_ext import build_ext
+ext = runpy.run_path("setup.py", run_name="spjctl_bench")["native_extension"]()
+cmd = build_ext(Distribution({"ext_modules": [ext]}))
+cmd.inplace = 1
+cmd.ensure_finalized()
+cmd.run()
+"""
+
+
+def _build_native(tree: Path) -> None:
+    """A revision's compiled module, as ``pip install -e`` builds it, so its loop runs as it would
+    installed; a tree without one, or a build that fails, runs its Python path (and its worker's
+    ``sim_truth`` says so)."""
+    setup, done = tree / "setup.py", tree / ".native-built"
+    if done.exists() or not setup.exists() or "def native_extension" not in setup.read_text(errors="replace"):
+        return
+    import fcntl
+
+    with open(tree / ".native-lock", "w") as lock:  # one build per tree, whoever asks first
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            subprocess.run([sys.executable, "-c", _BUILD_NATIVE], cwd=tree, capture_output=True, timeout=600)
+            done.touch()
+
+
 def revision_tree(rev: str) -> tuple[str, Path]:
     """(full commit, a directory holding that commit's files), extracted once with ``git archive``.
 
@@ -218,6 +251,7 @@ def revision_tree(rev: str) -> tuple[str, Path]:
     cache = Path(tempfile.gettempdir()) / "spjctl-bench-trees"
     tree = cache / sha
     if (tree / ".complete").exists():
+        _build_native(tree)  # (a tree extracted before benches built its compiled module)
         return sha, tree
     cache.mkdir(parents=True, exist_ok=True)
     part = Path(tempfile.mkdtemp(prefix=f"{sha[:12]}-", dir=cache))
@@ -229,6 +263,7 @@ def revision_tree(rev: str) -> tuple[str, Path]:
 
     with tarfile.open(fileobj=io.BytesIO(arc.stdout)) as tar:
         tar.extractall(part, filter="data")
+    _build_native(part)
     (part / ".complete").touch()
     try:
         part.rename(tree)

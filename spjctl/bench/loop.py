@@ -5,6 +5,7 @@ without recording; paired with another revision's code by :func:`paired_loop`), 
 from __future__ import annotations
 
 import importlib
+import itertools
 import json
 import os
 import statistics
@@ -155,6 +156,26 @@ def _loop_recording_iteration(cfg: RunConfig, path: Path, info: Any) -> float:
     return s / n
 
 
+def _iteration_median(cfg: RunConfig, sink_factory: Callable[[], Any] | None = None) -> float:
+    """Seconds of one iteration, the median over an episode's iterations: the time between the
+    ends of consecutive iterations (run_loop's on_iteration), so the episode's set-up and end
+    are not in it."""
+    from spjctl.driver import make_driver
+    from spjctl.loop import run_loop
+
+    stamps: list[float] = []
+    mark, pc = stamps.append, time.perf_counter
+    drv = make_driver(cfg)
+    sink = sink_factory() if sink_factory else None
+    try:
+        run_loop(cfg, drv, sink, lambda k, e: mark(pc()))
+    finally:
+        if sink is not None:
+            sink.close()
+        drv.close()
+    return statistics.median(b - a for a, b in itertools.pairwise(stamps))
+
+
 def bench_loop(repeat: int, against: str | None = None) -> dict[str, Any]:
     """One loop iteration with the analytic camera: a whole 180 deg episode / its iterations.
 
@@ -185,7 +206,13 @@ def bench_loop(repeat: int, against: str | None = None) -> dict[str, Any]:
         path = Path(tmp) / "loop.mcap"
         _loop_recording_iteration(cfg, path, info)  # warm-up (the writer process, encoders)
         rec = measure_runs(lambda: _loop_recording_iteration(cfg, path, info), repeat)
+        from spjctl.record import McapRecorder
+
+        each = measure_runs(lambda: _iteration_median(cfg), repeat)
+        each_rec = measure_runs(lambda: _iteration_median(cfg, lambda: McapRecorder(path, cfg, info)), repeat)
     return {
+        "iteration_each_us": each["median"] * 1e6,
+        "iteration_recording_each_us": each_rec["median"] * 1e6,
         "iteration_us": stats["median"] * 1e6,
         "iteration_min_us": stats["min"] * 1e6,
         "iteration_recording_us": rec["median"] * 1e6,
@@ -202,7 +229,7 @@ def bench_loop(repeat: int, against: str | None = None) -> dict[str, Any]:
 #: (load_config, make_driver, run_loop, McapRecorder) so it runs on old revisions too. Reads one
 #: command a line (null | rec | fp | quit) and answers one JSON line.
 _LOOP_WORKER = r"""
-import gc, hashlib, json, os, sys, tempfile, time
+import gc, hashlib, json, os, statistics, sys, tempfile, time
 import numpy as np
 import spjctl, drivers
 from spjctl.config import load_config
@@ -237,10 +264,13 @@ def episode(kind):
             sink = McapRecorder(path, cfg, drv.info)
         elif kind == "fp":
             sink = Hash()
+        stamps = []  # the end of each iteration (run_loop's on_iteration, as spjctl run's progress bar)
+        mark = stamps.append
+        pc = time.perf_counter
         gc.collect()
         t0 = time.perf_counter()
         c0 = time.thread_time()
-        res = run_loop(cfg, drv, sink)
+        res = run_loop(cfg, drv, sink, lambda k, e: mark(pc()))
         c1 = time.thread_time()
         t1 = time.perf_counter()
     finally:
@@ -248,14 +278,22 @@ def episode(kind):
             sink.close()
         drv.close()
     n = res.metrics.iterations
-    out = {"s_per_it": (t1 - t0) / n, "cpu_per_it": (c1 - c0) / n, "iterations": n, "reason": res.reason}
+    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+    out = {"s_per_it": (t1 - t0) / n, "cpu_per_it": (c1 - c0) / n, "iterations": n, "reason": res.reason,
+           "it_median": statistics.median(gaps) if gaps else None}
     if kind == "fp":
         out["fingerprint"] = sink.h.hexdigest()
         out["fingerprint_commands"] = sink.c.hexdigest()
     return out
 
 
-print(json.dumps({"ready": True, "spjctl": spjctl.__file__, "drivers": drivers.__file__}), flush=True)
+try:
+    from spjctl import native
+    truth = native.status()
+except ImportError:
+    truth = "Python (a tree before the compiled twin)"
+print(json.dumps({"ready": True, "spjctl": spjctl.__file__, "drivers": drivers.__file__, "sim_truth": truth}),
+      flush=True)
 for line in sys.stdin:
     cmd = line.strip()
     if cmd == "quit":
@@ -280,6 +318,7 @@ class _LoopWorker:
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._err, text=True, env=env, cwd=tree,
         )
         hello = self._read()
+        self.sim_truth = str(hello.get("sim_truth", "unknown"))
         where = Path(hello.get("spjctl", "")).resolve()
         if not where.is_relative_to(tree.resolve()):
             self.close()
@@ -336,7 +375,7 @@ def paired_loop(rev: str, repeat: int) -> dict[str, Any]:
             workers[side] = _LoopWorker(path, "--against " + rev if side == "before" else "this tree")
         fps = {side: w.ask("fp") for side, w in workers.items()}
         vals: dict[str, dict[str, list[float]]] = {
-            k: {"null": [], "rec": [], "null_cpu": [], "rec_cpu": []} for k in sides
+            k: {"null": [], "rec": [], "null_cpu": [], "rec_cpu": [], "null_it": [], "rec_it": []} for k in sides
         }
         for kind in ("null", "rec"):
             for w in workers.values():
@@ -348,6 +387,8 @@ def paired_loop(rev: str, repeat: int) -> dict[str, Any]:
                     got = workers[side].ask(kind)
                     vals[side][kind].append(got["s_per_it"])
                     vals[side][kind + "_cpu"].append(got["cpu_per_it"])
+                    if got.get("it_median") is not None:
+                        vals[side][kind + "_it"].append(got["it_median"])
     finally:
         for w in workers.values():
             w.close()
@@ -356,13 +397,17 @@ def paired_loop(rev: str, repeat: int) -> dict[str, Any]:
     # without the time other processes on the shared cores take from it (the writer process's
     # CPU, on the other core, is not in it).
     for kind, key in (("null", "iteration"), ("rec", "iteration_recording"),
-                      ("null_cpu", "iteration_cpu"), ("rec_cpu", "iteration_recording_cpu")):
+                      ("null_cpu", "iteration_cpu"), ("rec_cpu", "iteration_recording_cpu"),
+                      ("null_it", "iteration_each"), ("rec_it", "iteration_recording_each")):
         a, b = vals["after"][kind], vals["before"][kind]
+        if len(a) != repeat or len(b) != repeat:  # not measured on one side (an older worker)
+            continue
         out[f"{key}_us"] = statistics.median(a) * 1e6
         out[f"{key}_min_us"] = min(a) * 1e6
         out[f"{key}_before_us"] = statistics.median(b) * 1e6
         out[f"{key}_before_min_us"] = min(b) * 1e6
         out[f"{key}_ratio"] = statistics.median(x / y for x, y in zip(a, b, strict=True))
+    out["sim_truth"], out["sim_truth_before"] = workers["after"].sim_truth, workers["before"].sim_truth
     out["iterations_per_episode"] = fps["after"]["iterations"]
     out["iterations_per_episode_before"] = fps["before"]["iterations"]
     out["fingerprint"] = fps["after"]["fingerprint"]

@@ -18,6 +18,7 @@ def _mark(ok: bool) -> str:
 
 def render(result: dict[str, Any]) -> list[Any]:
     """Rich renderables of a bench result."""
+    from rich.markup import escape
     from rich.table import Table
 
     out: list[Any] = []
@@ -26,6 +27,7 @@ def render(result: dict[str, Any]) -> list[Any]:
         f"[bold]spjctl bench[/] · {m['cpu']} · {m['cores']} cores · Python {m['python']} · "
         f"numpy {m['versions'].get('numpy')} · load {', '.join(f'{x:.2f}' for x in m.get('load_average_start', []))}"
         f" · median of {result['settings']['repeat']} repeats"
+        + (f" · sim truth: {escape(m['sim_truth'])}" if "sim_truth" in m else "")
     )
     if "steps" in result:
         for robot, _ in ROBOTS:
@@ -86,6 +88,13 @@ def render(result: dict[str, Any]) -> list[Any]:
                 t.add_row(f"  loop thread's CPU time per iteration, {what}",
                           f"{lp[f'{key}_cpu_us']:.0f} µs vs {lp[f'{key}_cpu_before_us']:.0f} µs "
                           f"(× {lp[f'{key}_cpu_ratio']:.2f})", "")
+            if f"{key}_each_us" in lp:  # one iteration's own time: the episode's set-up and end left out
+                each = lp[f"{key}_each_us"]
+                value = f"{each:.0f} µs"
+                if f"{key}_each_before_us" in lp:
+                    value += f" vs {lp[f'{key}_each_before_us']:.0f} µs (× {lp[f'{key}_each_ratio']:.2f})"
+                t.add_row(f"  one iteration, median over the run's iterations, {what}", value,
+                          f"≤ {goal:g} µs {_mark(each <= goal)}")
         if "same_numbers" in lp:
             def word(same: bool | None) -> str:
                 return "-" if same is None else "[green]bit-identical[/]" if same else "[yellow]differ[/]"
@@ -93,6 +102,9 @@ def render(result: dict[str, Any]) -> list[Any]:
             its = f"({lp['iterations_per_episode']} vs {lp['iterations_per_episode_before']} it)"
             t.add_row(f"  q and q̇ of every iteration vs {lp['against']}", f"{word(lp.get('same_commands'))} {its}", "")
             t.add_row(f"  q, s, Z, cMo, eJe, q̇ of every iteration vs {lp['against']}", word(lp["same_numbers"]), "")
+        if "sim_truth_before" in lp:
+            t.add_row(f"  simulator's truth: this tree / {lp['against']}",
+                      f"{escape(lp['sim_truth'])} / {escape(lp['sim_truth_before'])}", "")
     if "rendered" in result:
         rd = result["rendered"]
         if "skipped" in rd:
