@@ -95,6 +95,7 @@ def svd_reduced(J: Array) -> tuple[Array, Array, Array]:
 
 
 _ONES: dict[int, Array] = {}
+_EYE3 = np.eye(3)
 
 
 def _ones(n: int) -> Array:
@@ -255,7 +256,7 @@ class FastStep:
         cdR = ctrl.cdMo[:3, :3]
         # delta = atan2(R[1,0], R[0,0]) of cdR cR^T; with cdR = I (cdMo = T(0, 0, Z*), the
         # usual target) that is atan2(cR[0,1], cR[0,0]) exactly (products by 1 and 0 are exact).
-        self.cd_identity = bool(np.array_equal(cdR, np.eye(3)))
+        self.cd_identity = cdR.shape == (3, 3) and bool((cdR == _EYE3).all())  # = np.array_equal(cdR, I)
         # Gain (24) parameters, read once instead of per step through pydantic models.
         g = cfg.gain
         self.gain_const = g.kind == "constant"
@@ -265,7 +266,7 @@ class FastStep:
         self.kappa = float(cfg.tie_break.kappa) if ctrl.tie_joint >= 0 else 0.0
         self.tie_joint = ctrl.tie_joint
         # Closed-form roll-first mode needs exactly one non-zero column of J_p.
-        cols = np.flatnonzero(np.any(self.J_p != 0.0, axis=0))
+        cols = np.flatnonzero((self.J_p != 0.0).any(axis=0))
         self.rfm_joint = int(cols[0]) if cols.size == 1 else -1
         if self.rfm_joint >= 0:
             w = self.cVe.dot(self.J_p[:, self.rfm_joint])

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from operator import truediv
 from typing import NamedTuple
 
 import numpy as np
@@ -261,6 +262,26 @@ def saturate(qdot: Array, qdot_max: Array) -> Array:
     else:  # other shapes, a zero limit (NumPy's x / 0 = inf)
         ratio = np.max(np.abs(qdot) / qdot_max)
     if not ratio > 1.0:  # also passes NaN through unchanged for the caller to catch
+        return qdot
+    return qdot / ratio
+
+
+def saturation_limits(qdot_max: Array) -> list[float] | None:
+    """qdot_max as floats for :func:`saturate_floats`, None when it cannot take them (not one
+    finite positive value per joint): :func:`saturate` then decides."""
+    a = np.asarray(qdot_max)
+    if a.ndim != 1 or a.dtype != np.float64:
+        return None
+    ml = a.tolist()
+    return ml if all(0.0 < m < math.inf for m in ml) else None
+
+
+def saturate_floats(qdot: Array, ql: list[float], ml: list[float]) -> Array:
+    """:func:`saturate` of a finite float64 command ``qdot`` given also as its floats ``ql``, with
+    limits from :func:`saturation_limits` (same length): the same ratio and quotient, without
+    the checks that these preconditions make needless (the loop's hot path)."""
+    ratio = max(map(truediv, map(abs, ql), ml))  # = max(|a| / m): the same IEEE quotients
+    if not ratio > 1.0:
         return qdot
     return qdot / ratio
 

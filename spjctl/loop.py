@@ -19,7 +19,7 @@ import numpy as np
 from spjctl.config import RunConfig
 from spjctl.controller import Controller
 from spjctl.driver import Driver
-from spjctl.laws import saturate
+from spjctl.laws import saturate, saturate_floats, saturation_limits
 from spjctl.metrics import Metrics, MetricsAccumulator
 from spjctl.safety import SAFETY_REASONS, SafetyStop, Supervisor
 from spjctl.sink import IterationRecord, NullSink, RecordError, Sink
@@ -112,8 +112,13 @@ def _finite(*arrays: np.ndarray | None) -> bool:
 
 def _first_out_of_limits(q: list[float], qdot: list[float], dt: float, lo: list[float], hi: list[float]) -> int:
     """Index of the first joint that q + qdot dt puts outside [lo, hi], -1 if none (the loop's look-ahead)."""
-    for j, (a, v, low, high) in enumerate(zip(q, qdot, lo, hi, strict=True)):
-        qn = a + v * dt  # = (q + qdot * dt)[j], the same two roundings as the array form
+    # = (q + qdot * dt)[j], the same two roundings as the array form
+    return _first_outside([a + v * dt for a, v in zip(q, qdot, strict=True)], lo, hi)
+
+
+def _first_outside(q_next: list[float], lo: list[float], hi: list[float]) -> int:
+    """Index of the first joint whose q_next is outside [lo, hi], -1 if none."""
+    for j, (qn, low, high) in enumerate(zip(q_next, lo, hi, strict=True)):
         if qn < low or qn > high:
             return j
     return -1
@@ -143,7 +148,10 @@ def run_loop(
     in_flight: BaseException | None = None  # an exception on its way out (after the Stop)
     n_points = len(target.points_o)
     q_lo, q_hi = np.asarray(info.q_min, dtype=np.float64).tolist(), np.asarray(info.q_max, dtype=np.float64).tolist()
-    dt = lp.dt
+    # The speed limits as floats, read once like the Supervisor's (None: saturate() decides each time).
+    sat = cfg.robot.saturate
+    sat_l = saturation_limits(info.qdot_max) if sat else None
+    record = type(sink) is not NullSink  # NullSink keeps nothing: no record is built for it
     try:
         for k in range(lp.max_iterations):
             guard.begin(k)  # fixed rate (real time or a driver's clock) and the deadline
@@ -163,7 +171,8 @@ def run_loop(
                 guard.send(zero)  # hold still while the camera recovers
                 continue
             held = 0
-            if not _finite(obs.q, obs.s, obs.Z, obs.cMo):
+            # (q: check_feedback has refused a non-finite one)
+            if not _finite(obs.s, obs.Z, obs.cMo):
                 reason, detail = "nan", "non-finite observation"
                 sink.iteration(IterationRecord(k, obs, None, None, zero))
                 break
@@ -187,19 +196,34 @@ def run_loop(
                     reason = "settled"
                     detail = f"|e|_2 < {settle:.3g} for {streak} iterations (since k = {k - streak + 1})"
                     break
-            if not _finite(out.qdot):
+            qdot = out.qdot
+            if type(qdot) is np.ndarray and qdot.dtype == np.float64 and qdot.ndim == 1:
+                cmd_l = qdot.tolist()
+                finite = math.isfinite(sum(cmd_l))  # = _finite(qdot), on the floats taken once
+            else:  # what a law should not return: the general forms
+                cmd_l, finite = None, _finite(qdot)
+            if not finite:
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 reason, detail = "nan", "non-finite command"
                 break
-            applied = saturate(out.qdot, info.qdot_max) if cfg.robot.saturate else out.qdot
+            if not sat:
+                applied = qdot
+            elif sat_l is not None and cmd_l is not None and len(cmd_l) == len(sat_l):
+                applied = saturate_floats(qdot, cmd_l, sat_l)  # finite, float64, one per joint
+            else:
+                applied = saturate(qdot, info.qdot_max)
             try:
-                applied = guard.limit(applied, obs)  # speed/acceleration limits, position margins
+                # speed/acceleration limits, position margins; and q + applied dt for the look-ahead
+                applied, q_next = guard.limit_ahead(applied, obs)
             except SafetyStop:
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 raise
-            acc.step(out.sigma, out.err_norm, out.cond, out.qdot, applied, out.tie_break)
-            ql = np.asarray(obs.q, dtype=np.float64).tolist()  # a list or any dtype: floats, as limit() took them
-            j = _first_out_of_limits(ql, np.asarray(applied, dtype=np.float64).tolist(), dt, q_lo, q_hi)
+            applied_l = applied.tolist()
+            if cmd_l is not None:
+                acc.step_floats(out.sigma, out.err_norm, out.cond, cmd_l, applied, applied_l, out.tie_break)
+            else:
+                acc.step(out.sigma, out.err_norm, out.cond, qdot, applied, out.tie_break)
+            j = _first_outside(q_next, q_lo, q_hi)
             if j >= 0:
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 reason = "joint_limit"
@@ -209,7 +233,8 @@ def run_loop(
                 sink.iteration(IterationRecord(k, obs, eJe, out, zero))
                 reason, detail = "diverged", f"|e|_2 = {out.err_norm:.3g} (initial {err0:.3g})"
                 break
-            sink.iteration(IterationRecord(k, obs, eJe, out, applied))
+            if record:
+                sink.iteration(IterationRecord(k, obs, eJe, out, applied))
             guard.send(applied)  # not sent in a dry run
             if on_iteration is not None:
                 on_iteration(k, out.err_norm)

@@ -17,7 +17,7 @@ Definitions:
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -45,7 +45,11 @@ class Metrics:
     tie_break_iterations: int = 0
 
     def to_dict(self) -> dict[str, float | int | None]:
-        return asdict(self)
+        # = dataclasses.asdict (every field is a number or None: nothing to copy deeply), ~10x cheaper
+        return {name: getattr(self, name) for name in _FIELDS}
+
+
+_FIELDS = tuple(f.name for f in fields(Metrics))
 
 
 class MetricsAccumulator:
@@ -72,6 +76,14 @@ class MetricsAccumulator:
         self._last = cMo  # the final pose error is computed once, in finish()
 
     def step(self, sigma: int, err_norm: float, cond: float, cmd: Array, applied: Array, tie: bool) -> None:
+        self.step_floats(sigma, err_norm, cond, cmd.tolist(), applied, applied.tolist(), tie)
+
+    def step_floats(
+        self, sigma: int, err_norm: float, cond: float, cmd: list[float], applied: Array, applied_l: list[float],
+        tie: bool,
+    ) -> None:
+        """:meth:`step` with the commanded q_dot as floats and the applied one as array and floats
+        (the loop has them as lists already)."""
         m = self.m
         m.iterations += 1
         if sigma == 2:
@@ -81,19 +93,22 @@ class MetricsAccumulator:
         if m.coarse_iterations is None and err_norm < self.coarse:
             m.coarse_iterations = m.iterations
         m.final_error_norm = err_norm
-        if math.isfinite(cond):
-            m.max_cond = max(m.max_cond, cond)
+        if math.isfinite(cond) and cond > m.max_cond:  # = max(m.max_cond, cond)
+            m.max_cond = cond
         # |q_dot| maxima on Python floats (6 numbers cost less than NumPy's per-call overhead):
         # max() and list.index() give np.argmax's first largest entry when nothing is NaN.
-        a_cmd, a_app = list(map(abs, cmd.tolist())), list(map(abs, applied.tolist()))
-        peak_cmd, peak_app = max(a_cmd), max(a_app)
-        if math.isnan(sum(a_cmd) + sum(a_app)):  # NaN: np.argmax picks the first NaN
+        if math.isnan(sum(cmd) + sum(applied_l)):  # a NaN (or Inf - Inf): np.argmax's pick, the first NaN
+            a_cmd, a_app = list(map(abs, cmd)), list(map(abs, applied_l))
             peak_cmd, peak_app = a_cmd[int(np.argmax(a_cmd))], a_app[int(np.argmax(a_app))]
+        else:
+            peak_cmd, peak_app = max(map(abs, cmd)), max(map(abs, applied_l))
         if peak_cmd > m.max_qdot_cmd:
-            m.max_qdot_cmd, m.max_qdot_cmd_joint = peak_cmd, a_cmd.index(peak_cmd) + 1
+            m.max_qdot_cmd, m.max_qdot_cmd_joint = peak_cmd, list(map(abs, cmd)).index(peak_cmd) + 1
         if peak_app > m.max_qdot_applied:
-            m.max_qdot_applied, m.max_qdot_applied_joint = peak_app, a_app.index(peak_app) + 1
-        m.peak_energy = max(m.peak_energy, float(applied @ applied))
+            m.max_qdot_applied, m.max_qdot_applied_joint = peak_app, list(map(abs, applied_l)).index(peak_app) + 1
+        energy = float(applied.dot(applied))  # = applied @ applied (the same ddot), without matmul's overhead
+        if energy > m.peak_energy:  # = max(m.peak_energy, energy) (a NaN energy never replaces it)
+            m.peak_energy = energy
 
     def finish(self) -> Metrics:
         last = self._last

@@ -45,6 +45,7 @@ import math
 import signal
 import threading
 from collections.abc import Iterator
+from operator import truediv
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -174,6 +175,8 @@ class Supervisor:
         # The per-iteration checks run on Python floats: the limits and commands as lists too.
         self._vf_l: list[float] = self.v_feedback.tolist()
         self._fvf_l: list[float] = [self.feedback_factor * v for v in self._vf_l]
+        self._bound_span = math.nan  # the span the pre-check's bounds _bound_l were computed for
+        self._bound_l: list[float] = []
         self._vmax_l: list[float] | None = (
             self.vmax.tolist() if self.vmax is not None and bool(np.all(self.vmax > 0.0)) else None
         )
@@ -208,7 +211,7 @@ class Supervisor:
         """Top of iteration k: keep the rate, then check the deadline."""
         if self.rate is not None:
             self.rate.tick()
-        self._check(f"at the start of iteration {k}")
+        self._check("at the start of iteration", k)  # worded only when it refuses
 
     def check_feedback(self, obs: Observation, n_points: int) -> None:
         """Refuse an implausible reading (raises SafetyStop) before anything uses it.
@@ -222,7 +225,8 @@ class Supervisor:
         if q.shape != (self.n,):
             self._feedback_fault(q, obs)
         ql = q.tolist()
-        if not all(map(math.isfinite, ql)):
+        # A sum is finite iff every term is, unless it overflows: then the exact test decides.
+        if not math.isfinite(sum(ql)) and not all(map(math.isfinite, ql)):
             self._feedback_fault(q, obs)
         t = float(obs.t) if obs.t is not None and math.isfinite(obs.t) else math.nan
         qp = self._ql_prev
@@ -233,12 +237,16 @@ class Supervisor:
             # |q - q_prev| > factor x max(v_limit, |command now|, |command before|) x span + tol.
             # First against factor x v_limit alone ((f v) span: the same roundings as f max(...) span
             # when v is the max), a lower bound of each joint's allowance: almost always enough.
-            for a, b, fv in zip(ql, qp, self._fvf_l, strict=True):
-                if abs(a - b) > fv * span + tol:
+            # Those bounds, fv span + tol per joint, change only with span (one period, almost always).
+            if span != self._bound_span:
+                self._bound_l = [fv * span + tol for fv in self._fvf_l]
+                self._bound_span = span
+            for a, b, bound in zip(ql, qp, self._bound_l, strict=True):
+                if abs(a - b) > bound:
                     break
             else:
-                fv = None
-            if fv is not None:
+                bound = None
+            if bound is not None:
                 for a, b, v, c, d in zip(ql, qp, self._vf_l, self._prev_l, self._v_prev_l, strict=True):
                     if abs(a - b) > f * max(v, max(abs(c), abs(d))) * span + tol:
                         self._feedback_fault(q, obs)
@@ -279,7 +287,12 @@ class Supervisor:
         )
 
     def limit(self, qdot: Array, obs: Observation) -> Array:
-        """The command as it will be sent: checked and limited (raises SafetyStop).
+        """The command as it will be sent: checked and limited (raises SafetyStop)."""
+        return self.limit_ahead(qdot, obs)[0]
+
+    def limit_ahead(self, qdot: Array, obs: Observation) -> tuple[Array, list[float]]:
+        """:meth:`limit`'s command, and the joint positions it leads to after one period,
+        q + q_dot dt (floats, one per joint: the loop's look-ahead reads them, not computing them again).
 
         On Python floats where only a decision is made (finiteness, ratios, the look-ahead);
         a command that changes is scaled as an array, with the same IEEE operations as before.
@@ -287,18 +300,24 @@ class Supervisor:
         if type(qdot) is not np.ndarray or qdot.dtype != np.float64:
             qdot = np.asarray(qdot, dtype=np.float64)
         ql = qdot.ravel().tolist()
+        if len(ql) != self.n:  # before anything counts or scales it (the per-joint tables are n long)
+            raise ValueError(f"a command of {len(ql)} values for an arm of {self.n} joints")
         # float64 like the command (a reading with a None in an object array is then NaN, refused below)
         q = obs.q if type(obs.q) is np.ndarray and obs.q.dtype == np.float64 else np.asarray(obs.q, dtype=np.float64)
         qo = q.ravel().tolist()
-        if not (all(map(math.isfinite, ql)) and all(map(math.isfinite, qo))):
+        # A sum is finite iff every term is, unless it overflows: then the exact test decides.
+        if not math.isfinite(sum(ql) + sum(qo)) and not (all(map(math.isfinite, ql)) and all(map(math.isfinite, qo))):
             raise SafetyStop("nan", "non-finite command or joint position")
-        if obs.Z is not None:
-            Z = obs.Z if type(obs.Z) is np.ndarray else np.asarray(obs.Z)
-            if any(z <= 0.0 for z in Z.ravel().tolist()):
-                raise SafetyStop("point_behind_camera", f"depth {float(np.min(Z)):.3g} m <= 0")
+        Z = obs.Z
+        if Z is not None:
+            if type(Z) is not np.ndarray:
+                Z = np.asarray(Z)
+            for z in Z.ravel().tolist():
+                if z <= 0.0:
+                    raise SafetyStop("point_behind_camera", f"depth {float(np.min(Z)):.3g} m <= 0")
         if self.vmax is not None:
             if self._vmax_l is not None:
-                ratio = max([abs(a) / v for a, v in zip(ql, self._vmax_l, strict=True)])
+                ratio = max(map(truediv, map(abs, ql), self._vmax_l))  # |q_dot_i| / v_i, as floats
             else:  # a zero limit: NumPy's x / 0 = inf (Python would raise)
                 with np.errstate(divide="ignore", invalid="ignore"):
                     ratio = float(np.max(np.abs(qdot) / self.vmax))
@@ -318,11 +337,11 @@ class Supervisor:
                 qdot = self.prev + dq / ratio
                 ql = qdot.ravel().tolist()
         dt = self.dt
-        for a, v, lo, hi in zip(qo, ql, self._lo_l, self._hi_l, strict=True):
-            qn = a + v * dt  # = (q + qdot * dt)[j], the same two roundings
+        nxt = [a + v * dt for a, v in zip(qo, ql, strict=True)]  # = (q + qdot * dt)[j], the same two roundings
+        for qn, v, lo, hi in zip(nxt, ql, self._lo_l, self._hi_l, strict=True):
             if (qn < lo and v < 0.0) or (qn > hi and v > 0.0):
                 self._margin_fault(q, qdot)
-        return qdot
+        return qdot, nxt
 
     def _margin_fault(self, q: Array, qdot: Array) -> None:
         """Raise the SafetyStop of a command that enters a position margin (see :meth:`limit`)."""
@@ -432,12 +451,16 @@ class Supervisor:
             return None
         return self.clock.now() - self._last_send
 
-    def _check(self, where: str) -> None:
+    def _check(self, where: str, k: int | None = None) -> None:
+        """Refuse a tripped watchdog or a command older than the deadline; ``where`` (and iteration
+        ``k``) word the refusal."""
         with self._lock:
             if self._trip is not None:
                 raise SafetyStop(*self._trip)
             age = self._age()
         if age is not None and age > self.deadline:
+            if k is not None:
+                where = f"{where} {k}"
             raise SafetyStop(
                 "deadline",
                 f"{where}: the arm ran {age * 1e3:.1f} ms on one command, deadline "

@@ -199,3 +199,162 @@ def test_loop_takes_joint_feedback_as_a_list() -> None:
     finally:
         d.close()
     assert (got.reason, got.metrics.iterations) == (want.reason, want.metrics.iterations)
+
+
+# -- the loop's hot path takes each float once (issue 13.7, later round) ----------------------------
+
+
+def test_saturate_floats_equal_saturate() -> None:
+    from spjctl.laws import saturate_floats, saturation_limits
+
+    vmax = np.array([2.3, 2.3, 2.3, 7.1, 7.1, 11.0])
+    ml = saturation_limits(vmax)
+    assert ml == vmax.tolist()
+    for _ in range(500):
+        q = RNG.normal(0.0, 6.0, 6) * RNG.choice([1e-300, 1e-3, 1.0, 10.0, 1e300])
+        got, want = saturate_floats(q, q.tolist(), ml), saturate(q, vmax)
+        np.testing.assert_array_equal(got, want)
+        assert (got is q) == (want is q)  # unchanged: the same array, as saturate() returns it
+    # limits the float form cannot take: saturate() decides (NumPy's x / 0, NaN, Inf, ints, 2-D)
+    for bad in ([2.0, 0.0], [2.0, -1.0], [2.0, math.nan], [2.0, math.inf], np.array([2, 3]), np.ones((2, 1))):
+        assert saturation_limits(bad) is None
+    assert saturation_limits([2.0, 3.0]) == [2.0, 3.0]  # a list of floats is one value per joint
+
+
+def test_limit_ahead_gives_the_positions_one_period_ahead() -> None:
+    cfg = load_config(None, ["driver=viper850-sim", "record.enabled=false"])
+    d = make_driver(cfg)
+    try:
+        g = Supervisor(cfg, d, NullSink())
+        lo, hi = d.info.q_min, d.info.q_max
+        for _ in range(200):
+            q = RNG.uniform(lo, hi)
+            qdot = RNG.normal(0.0, 3.0, 6)
+            o = Observation(t=0.0, q=q, s=np.zeros((4, 2)), Z=np.full(4, 0.5), cMo=None)
+            try:
+                got, nxt = g.limit_ahead(qdot.copy(), o)
+            except SafetyStop:
+                with pytest.raises(SafetyStop):
+                    g.limit(qdot.copy(), o)
+                continue
+            np.testing.assert_array_equal(got, g.limit(qdot.copy(), o))
+            assert nxt == (q + got * g.dt).tolist()  # the array form's two roundings, bit for bit
+            # a list reading, an int command: the same floats
+            got_l, nxt_l = g.limit_ahead(qdot.copy(), Observation(0.0, q.tolist(), o.s, o.Z, None))
+            np.testing.assert_array_equal(got_l, got)
+            assert nxt_l == nxt
+        _, nxt = g.limit_ahead(np.zeros(6, dtype=np.int64), o)
+        assert nxt == o.q.tolist()
+        counted = (g.scaled_speed, g.scaled_accel)
+        with pytest.raises(ValueError, match="a command of 5 values for an arm of 6 joints"):
+            g.limit_ahead(np.full(5, 50.0), o)  # beyond every speed limit: refused before it is counted
+        with pytest.raises(ValueError):
+            g.limit_ahead(np.full((2, 6), 50.0), o)  # 12 values
+        assert (g.scaled_speed, g.scaled_accel) == counted
+        with pytest.raises(SafetyStop, match="non-finite"):
+            g.limit_ahead(np.array([0.0, 0.0, math.nan, 0.0, 0.0, 0.0]), o)
+        with pytest.raises(SafetyStop) as e:
+            g.limit_ahead(np.zeros(6), Observation(0.0, o.q, o.s, [0.5, 0.5, 0.0, 0.5], None))  # Z as a list
+        assert e.value.reason == "point_behind_camera"
+    finally:
+        d.close()
+
+
+def test_finite_tests_that_overflow_decide_exactly() -> None:
+    """A reading or a command of huge but finite values: its sum overflows to Inf, yet nothing in it
+    is NaN or Inf, so it is not refused as non-finite (the exact test decides)."""
+    cfg = load_config(None, ["driver=viper850-sim", "record.enabled=false", "robot.saturate=false"])
+    d = make_driver(cfg)
+    try:
+        g = Supervisor(cfg, d, NullSink())
+        g.lo, g.hi = np.full(6, -math.inf), np.full(6, math.inf)
+        g._lo_l, g._hi_l = g.lo.tolist(), g.hi.tolist()
+        huge = Observation(0.0, np.full(6, 1e308), np.zeros((4, 2)), np.ones(4), None)
+        g.check_feedback(huge, 4)  # no feedback_nan
+        got, nxt = g.limit_ahead(np.zeros(6), huge)
+        np.testing.assert_array_equal(got, np.zeros(6))
+        assert nxt == [1e308] * 6
+        with pytest.raises(SafetyStop) as e:  # and a true Inf still is refused
+            g.check_feedback(Observation(0.04, np.array([1e308] * 5 + [math.inf]), huge.s, huge.Z, None), 4)
+        assert e.value.reason == "feedback_nan"
+    finally:
+        d.close()
+
+
+def test_feedback_bounds_follow_the_time_between_readings() -> None:
+    """The pre-check's bounds are kept for one span: a longer gap between readings allows a longer
+    move, and the next regular period is held to its own bound again."""
+    cfg = load_config(None, ["driver=viper850-sim", "record.enabled=false", "robot.speed_limit=1.0"])
+    d = make_driver(cfg)
+    try:
+        g = Supervisor(cfg, d, NullSink())
+        dt, f, tol = g.dt, g.feedback_factor, g.feedback_tol
+        s, z = np.zeros((4, 2)), np.ones(4)
+        q = np.zeros(6)
+        g.check_feedback(Observation(0.0, q, s, z, None), 4)
+        g.check_feedback(Observation(dt, q, s, z, None), 4)
+        move = (f * 1.0 * 10 * dt + tol) * 0.9  # within the allowance of a 10-period gap
+        q = q + move
+        g.check_feedback(Observation(11 * dt, q, s, z, None), 4)
+        with pytest.raises(SafetyStop) as e:  # the same move in one period: a jump
+            g.check_feedback(Observation(12 * dt, q + move, s, z, None), 4)
+        assert e.value.reason == "feedback_jump"
+    finally:
+        d.close()
+
+
+def test_metrics_step_floats_equal_the_array_form() -> None:
+    def reference(acc: MetricsAccumulator, cmd: np.ndarray, app: np.ndarray) -> None:
+        m = acc.m
+        for arr, key in ((cmd, "max_qdot_cmd"), (app, "max_qdot_applied")):
+            a = np.abs(arr)
+            j = int(np.argmax(a))
+            if a[j] > getattr(m, key):
+                setattr(m, key, float(a[j]))
+                setattr(m, key + "_joint", j + 1)
+        m.peak_energy = max(m.peak_energy, float(app @ app))
+
+    vals = [0.0, -0.0, 0.3, -0.3, 2.0, math.nan, math.inf, -math.inf, 1e-300]
+    for _ in range(300):
+        got, want = MetricsAccumulator(np.eye(4), 1e-4), MetricsAccumulator(np.eye(4), 1e-4)
+        for _ in range(4):
+            cmd = np.array(RNG.choice(vals, 5))
+            app = np.where(RNG.random(5) < 0.5, np.array(RNG.choice(vals, 5)), RNG.normal(0, 1, 5))
+            got.step_floats(1, 0.5, 3.0, cmd.tolist(), app, app.tolist(), False)
+            reference(want, cmd, app)
+        for key in ("max_qdot_cmd", "max_qdot_cmd_joint", "max_qdot_applied", "max_qdot_applied_joint",
+                    "peak_energy"):
+            assert getattr(got.m, key) == getattr(want.m, key), key
+
+
+def test_metrics_to_dict_is_asdict() -> None:
+    import dataclasses
+
+    acc = MetricsAccumulator(np.eye(4), 1e-4)
+    acc.step(2, 0.1, math.inf, np.array([0.1, -0.2]), np.array([0.1, -0.2]), True)
+    m = acc.finish()
+    assert m.to_dict() == dataclasses.asdict(m)
+    assert list(m.to_dict()) == [f.name for f in dataclasses.fields(m)]
+
+
+def test_a_sink_derived_from_null_sink_still_gets_every_iteration() -> None:
+    """The loop builds no records for NullSink itself; a sink built on it (the bench's fingerprint
+    sink, a test's) still receives one record per iteration."""
+    from spjctl.loop import run_loop
+    from spjctl.sink import IterationRecord
+
+    class Count(NullSink):
+        def __init__(self) -> None:
+            self.ks: list[int] = []
+
+        def iteration(self, rec: IterationRecord) -> None:
+            self.ks.append(rec.k)
+
+    cfg = load_config(None, ["driver=viper850-sim", "record.enabled=false", "loop.max_iterations=12"])
+    d = make_driver(cfg)
+    try:
+        sink = Count()
+        res = run_loop(cfg, d, sink)
+    finally:
+        d.close()
+    assert res.reason == "budget" and sink.ks == list(range(12))
