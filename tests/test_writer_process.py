@@ -364,6 +364,31 @@ def test_rows_with_non_finite_numbers_are_written_with_them_left_out(tmp_path: P
     assert obs[1]["q"] == [1.125, 3.0] and "unset" not in obs[1]
 
 
+def test_rows_a_message_encoded_first_count_as_rows_coming(tmp_path: Path) -> None:
+    """A batch (a mode_switch event) that came between two looks encodes the ring's rows before
+    it: the next look finds none, yet rows are coming, so it is POLL_ACTIVE_S away, not POLL_S
+    (the final safety stop would otherwise find POLL_S of rows to encode). A batch with no row
+    before it (a sync right after a look) says nothing of the kind."""
+    b = Bench(tmp_path)
+    p = b.open(1, slot=0)
+    b.srv.catch_up(b.srv.committed())
+    assert b.srv.flush_due(50.0) == POLL_S  # nothing came
+    counts = b.srv.committed()  # the serving loop reads the counts, then the messages
+    b.put(1, 0, wall=100.0)
+    b.put(1, 1, wall=100.0)
+    b.srv.handle(_batch(1, 2, ("m", T_EVENT, 0, orjson.dumps({"t": 0.0, "kind": "mode_switch", "data": {}}))))
+    b.srv.catch_up(counts)  # rows 0 and 1 are done: this look finds nothing new
+    assert b.rings[1].counters[1] == 2
+    assert b.srv.flush_due(50.0) == POLL_ACTIVE_S
+    b.srv.catch_up(b.srv.committed())  # the next look: nothing came, no message either
+    assert b.srv.flush_due(50.0) == POLL_S
+    b.srv.handle(_batch(1, 2, ("s",)))  # nothing before it to encode
+    b.srv.catch_up(b.srv.committed())
+    assert b.srv.flush_due(50.0) == POLL_S
+    b.close(1)
+    assert _ks(p) == [0, 1] and [e["kind"] for e in messages(p, T_EVENT)] == ["mode_switch"]
+
+
 def test_flush_due_waits_the_poll_period_at_most_and_forever_with_no_log(tmp_path: Path) -> None:
     b = Bench(tmp_path)
     assert b.srv.flush_due(0.0) is None  # nothing open: wait for a message
