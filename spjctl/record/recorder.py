@@ -490,21 +490,30 @@ class McapRecorder:
             self._wall(t)
         op = ("m", T_EVENT, _ns(t), _dumps(clean({"t": t, "kind": kind, "data": data})))
         if kind == "safety_stop":  # the arm was stopped: make the reason durable at once
-            self._drain(op, ("f",))
             if self._proc is not None:
-                self._sync()  # on disk when this returns, as with the inline writer
+                self._sync(op, ("f",))  # on disk when this returns, as with the inline writer
+            else:
+                self._drain(op, ("f",))
         else:
             self._drain(op)  # queued iterations first: the file stays in time order
 
-    def _sync(self) -> None:
-        """Wait until the writer process has written everything sent so far. One that does not
-        answer is killed: the file keeps what it flushed, and close() reports the failure."""
+    def _sync(self, *tail: tuple[Any, ...]) -> None:
+        """Send the ring's rows and the ``tail`` operations, and wait until the writer process has
+        written everything sent so far: one message and one answer (a safety_stop's event, its
+        flush and the request to answer travel together; measured, 180 deg episode: a message
+        and a wake-up of the writer fewer at the final stop). One that does not answer is
+        killed: the file keeps what it flushed, and close() reports the failure."""
         proc = self._proc
         assert proc is not None
         if self._failed is not None:
             return
         try:
-            proc.send(("b", self._rid, self._ring.count, [], [], b"", (("s",),)))
+            with _signals_held():  # (a message is never cut in two)
+                proc.send(("b", self._rid, self._ring.count, [], [], b"", (*tail, ("s",))))
+        except OSError as exc:  # as a drain says it (_writer_answers)
+            self._fail(f"the log writer process died (pid {proc.pid}; {error_text(exc)})")
+            return
+        try:
             with proc.lock:
                 err = proc.wait_ack(self._rid, self.SYNC_TIMEOUT_S)
         except (OSError, EOFError, TimeoutError) as exc:
@@ -513,6 +522,8 @@ class McapRecorder:
             return
         if err is not None:
             self._fail(f"cannot write the log: {err}")
+            return
+        self._check_file()
 
     # -- lifetime ---------------------------------------------------------
     def close(self) -> None:
