@@ -235,6 +235,7 @@ class McapRecorder:
         self._in_child = False  # a copy of this recorder in a forked child (it writes nothing)
         layout = RowLayout(info.n_joints, len(viz["s_star"]) // 2)
         self._slot: int | None = None
+        self._unanswered = 0  # syncs an interrupt left waiting for their answer (close() takes them)
         self._reasons = [""]  # the inline writer's reason ids (the writer process keeps its own)
         try:
             self._proc = _writer_process() if cfg.record.writer == "process" else None
@@ -520,6 +521,9 @@ class McapRecorder:
             self._fail(f"the log writer process did not write the safety stop ({error_text(exc)})")
             proc.kill()
             return
+        except BaseException:  # an interrupt while waiting: the answer comes later, close() takes it first
+            self._unanswered += 1
+            raise
         if err is not None:
             self._fail(f"cannot write the log: {err}")
             return
@@ -558,6 +562,11 @@ class McapRecorder:
             return
         with proc.lock:  # one reader of the answers at a time
             try:  # every row committed, then finish
+                while self._unanswered:  # a sync's answer first: it is not the close's
+                    late = proc.wait_ack(self._rid, self.CLOSE_TIMEOUT_S)
+                    self._unanswered -= 1
+                    if late is not None:
+                        self._fail(f"cannot write the log: {late}")
                 proc.send(("b", self._rid, self._ring.count, [], [], b"", (("c",),)))
                 err = proc.wait_ack(self._rid, self.CLOSE_TIMEOUT_S)
             except (OSError, EOFError, TimeoutError) as exc:
