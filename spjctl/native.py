@@ -105,8 +105,9 @@ def _check() -> str:
 def _verdict() -> str:
     if _c is None:
         return f"not built ({_IMPORT_ERROR})"
-    if os.environ.get("SPJCTL_NATIVE", "1") == "0":
-        return "off (SPJCTL_NATIVE=0)"
+    switch = os.environ.get("SPJCTL_NATIVE", "").strip()
+    if switch.lower() in ("0", "off", "false", "no"):
+        return f"off (SPJCTL_NATIVE={switch})"
     why = _check()
     return f"not used: {why}" if why else ""
 

@@ -206,11 +206,37 @@ def test_a_twin_that_differs_is_not_used(monkeypatch: pytest.MonkeyPatch) -> Non
     assert "DH walk" in native._check()
 
 
-def test_switched_off_by_the_environment_and_said_so() -> None:
+@pytest.mark.parametrize("value", ["0", "off", "FALSE", " no "])
+def test_switched_off_by_the_environment_and_said_so(value: str) -> None:
     code = "from spjctl import native; print(native.available(), native.status())"
-    env = {**os.environ, "SPJCTL_NATIVE": "0"}
+    env = {**os.environ, "SPJCTL_NATIVE": value}
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False Python (off (SPJCTL_NATIVE=0))"
+    assert out.stdout.strip() == f"False Python (off (SPJCTL_NATIVE={value.strip()}))"
+
+
+@needs_twin
+@pytest.mark.parametrize("value", ["1", "", "on"])
+def test_on_unless_switched_off(value: str) -> None:
+    code = "from spjctl import native; print(native.available())"
+    env = {**os.environ, "SPJCTL_NATIVE": value}
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"
+
+
+def test_a_run_on_the_python_path_is_the_same_run(tmp_path: Path) -> None:
+    """spjctl run with SPJCTL_NATIVE=0 and without: the same outcome, iterations and metrics line."""
+    import json
+
+    outs = []
+    for value in ("0", "1"):
+        env = {**os.environ, "SPJCTL_NATIVE": value, "MPLBACKEND": "Agg"}
+        got = subprocess.run([sys.executable, "-m", "spjctl", "run", "--no-record", "--json"],
+                             env=env, cwd=tmp_path, capture_output=True, text=True)
+        assert got.returncode == 0, got.stderr
+        outs.append(json.loads(got.stdout))
+    a, b = outs
+    assert a["reason"] == b["reason"] == "converged"
+    assert a["metrics"] == b["metrics"] and a["metrics"]["iterations"] == 177
 
 
 def test_the_twin_is_built_and_in_use_where_a_compiler_is() -> None:
