@@ -94,3 +94,16 @@ def test_against_args_of_the_paired_tools_refuse_bad_input_in_one_line(capsys: p
         assert said in capsys.readouterr().err
     rev, rounds, sha, tree = against_args(["HEAD", "3"], "usage", "tool")
     assert (rev, rounds, len(sha)) == ("HEAD", 3, 40) and tree.is_dir()
+
+
+def test_a_tree_before_the_twin_is_said_to_run_python(tmp_path: Path) -> None:
+    """HEAD's files without native.py, _native.c and setup.py (a revision before the twin): its
+    worker says so, though this tree's editable install could serve it our spjctl.native."""
+    _, head = bench.revision_tree("HEAD")
+    old = tmp_path / "old"
+    shutil.copytree(head, old, ignore=shutil.ignore_patterns("native.py", "_native*", "setup.py"))
+    w = bench._LoopWorker(old, "old")
+    try:
+        assert w.sim_truth == "Python (a tree before the compiled twin)"
+    finally:
+        w.close()

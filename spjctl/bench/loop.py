@@ -289,9 +289,13 @@ def episode(kind):
 
 try:
     from spjctl import native
-    truth = native.status()
 except ImportError:
+    native = None
+# (An editable install's finder serves a module the tree lacks from the installed tree: not this tree's.)
+if native is None or os.path.dirname(native.__file__) != os.path.dirname(spjctl.__file__):
     truth = "Python (a tree before the compiled twin)"
+else:
+    truth = native.status()
 print(json.dumps({"ready": True, "spjctl": spjctl.__file__, "drivers": drivers.__file__, "sim_truth": truth}),
       flush=True)
 for line in sys.stdin:
