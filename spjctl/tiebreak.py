@@ -51,12 +51,15 @@ counts with kappa = 0 and with the default are identical there.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
 
+from spjctl import native
 from spjctl.config import TieBreakConfig
 from spjctl.geometry import inv_h
+from spjctl.kinematics import DHChain
 
 Array = np.ndarray
 #: (smallest distance of any joint to its limits, the roll joint's) at the goal, rad; None = unknown.
@@ -121,12 +124,39 @@ def _solve(A: Array, b: Array) -> Array:
 _ONES6 = np.ones(6)
 
 
+def _compiled(model: ArmKinematics) -> bool:
+    """A DH chain whose walk the compiled twin takes (spjctl.native: checked bit-identical to
+    DHChain.fMe_eJe at its first use in the process, else off)."""
+    return type(model) is DHChain and native.available()
+
+
+def fused_fk(model: ArmKinematics) -> Callable[[Array], tuple[Array, Array]] | None:
+    """q -> (fMe(q), eJe(q)) from one pass over the joints, None when the model has no such call.
+
+    A DH chain's is the compiled walk when :func:`_compiled` (the same numbers as
+    :meth:`DHChain.fMe_eJe`, 0.75 us instead of 14: the IK calls it ~10 times at an episode's
+    first tie); a q the C call does not take (not n contiguous float64 numbers) goes the Python way.
+    """
+    fused = getattr(model, "fMe_eJe", None)
+    if fused is None or not _compiled(model):
+        return fused
+    params, tool = native.dh_params(model), model.tool  # type: ignore[attr-defined]
+
+    def compiled(q: Array) -> tuple[Array, Array]:
+        try:
+            return native.fk_jacobian(params, q, tool)
+        except TypeError:
+            return fused(q)
+
+    return compiled
+
+
 def ik(model: ArmKinematics, q0: Array, fMe_goal: Array, iterations: int = 200, tol: float = 1e-9) -> Array | None:
     """Joint vector near ``q0`` with fMe(q) = fMe_goal (damped least squares), None if it does not converge."""
     q = np.array(q0, dtype=np.float64)
     # fMe and eJe from one pass over the joints when the model has it (spjctl.kinematics chains:
-    # the IK runs at the first tie of an episode, ~0.3 ms of its first step).
-    fused = getattr(model, "fMe_eJe", None)
+    # the IK runs at the first tie of an episode, ~0.3 ms of its first step in Python).
+    fused = fused_fk(model)
     for _ in range(iterations):
         if fused is not None:
             M, J = fused(q)
@@ -171,6 +201,8 @@ class TieBreak:
         self.cMe = inv_h(self.eMc)
         self.cVe5 = np.asarray(cVe5, dtype=np.float64)
         self.kinematics = kinematics
+        if kinematics is not None and cfg.kappa > 0.0:
+            _compiled(kinematics)  # the compiled twin's one-time check (~20 ms) in set-up, not at the first tie
         self.q_limits = q_limits
         self.band = math.radians(cfg.band_deg)
         self.margin = math.radians(cfg.margin_deg)

@@ -120,3 +120,69 @@ def test_without_joint_state_the_configured_direction_is_used() -> None:
         d.close()
     assert out.tie_break
     assert np.sign((c.cVe @ eJe @ out.qdot)[5]) == -1.0  # camera roll about -z
+
+
+class _PythonWalk:
+    """The Viper850 chain behind a type that is not DHChain: the IK takes its Python fMe_eJe."""
+
+    def __init__(self) -> None:
+        from drivers.models import viper850
+
+        self.chain = viper850.CHAIN
+        self.calls = 0
+
+    def fMe(self, q: np.ndarray) -> np.ndarray:
+        return self.chain.fMe(q)
+
+    def eJe(self, q: np.ndarray) -> np.ndarray:
+        return self.chain.eJe(q)
+
+    def fMe_eJe(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.calls += 1
+        return self.chain.fMe_eJe(q)
+
+
+def test_ik_through_the_compiled_walk_gives_the_python_walks_numbers() -> None:
+    """spjctl.native's walk (when in use) and DHChain.fMe_eJe give the same IK, bit for bit: from
+    random seeds to random goals, converged or not, and q of other dtypes or layouts."""
+    from drivers.models import viper850
+    from spjctl import native
+    from spjctl.tiebreak import fused_fk
+
+    chain = viper850.CHAIN
+    rng = np.random.default_rng(13)
+    for i in range(40):
+        q_goal = rng.uniform(-2.0, 2.0, 6)
+        seed = q_goal + rng.normal(0.0, 0.3 if i % 4 else 3.0, 6)  # every 4th far away: may not converge
+        py = _PythonWalk()
+        want = ik(py, seed, chain.fMe(q_goal))
+        got = ik(chain, seed, chain.fMe(q_goal))
+        assert py.calls > 0
+        assert (got is None) == (want is None)
+        if got is not None:
+            assert got.tobytes() == want.tobytes()
+    f = fused_fk(chain)
+    assert f is not None
+    assert (f is not chain.fMe_eJe) == native.available()
+    q = rng.uniform(-2.0, 2.0, 12)[::2]  # a strided view, then ints: the Python walk takes them
+    for arg in (q, np.arange(6), q.astype(np.float32)):
+        for a, b in zip(f(arg), chain.fMe_eJe(np.asarray(arg, dtype=np.float64)), strict=True):
+            assert a.tobytes() == b.tobytes()
+
+
+def test_ik_without_a_fused_call_uses_fMe_and_eJe() -> None:
+    from drivers.models import viper850
+    from spjctl.tiebreak import fused_fk
+
+    class Plain:
+        def fMe(self, q: np.ndarray) -> np.ndarray:
+            return viper850.CHAIN.fMe(q)
+
+        def eJe(self, q: np.ndarray) -> np.ndarray:
+            return viper850.CHAIN.eJe(q)
+
+    assert fused_fk(Plain()) is None
+    q_goal = np.array([0.1, -0.5, 0.3, 0.2, 0.4, -0.1])
+    got = ik(Plain(), q_goal + 0.05, viper850.CHAIN.fMe(q_goal))
+    assert got is not None
+    np.testing.assert_allclose(viper850.CHAIN.fMe(got), viper850.CHAIN.fMe(q_goal), atol=1e-8)
