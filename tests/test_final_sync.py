@@ -230,3 +230,23 @@ def test_two_processes_stopping_at_once_each_have_their_stop_and_a_final_log(tmp
         data = read_log(p)
         assert data.complete and len(data.topic("/spjctl/observation")) == 30
         assert _kinds(p)[-2:] == ["safety_stop", "end"]
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_the_writer_may_take_the_loops_cpu_while_the_loop_waits_for_the_stop(tmp_path: Path,
+                                                                             own_writer: None) -> None:
+    """Kept off the loop's CPU while rows come; let on every CPU for the final sync (the loop
+    only waits then); kept off again by the next recorder."""
+    allowed = os.sched_getaffinity(0)
+    rec = McapRecorder(tmp_path / "a.mcap", _cfg("process", "record.flush_period_s=100"), _info())
+    proc = rec._proc
+    assert proc is not None and proc.off_cpu is not None
+    assert os.sched_getaffinity(proc.pid) == allowed - {proc.off_cpu}
+    rec.iteration(_rec(0, 0.0))
+    rec.event(0.0, "safety_stop", {"reason": "test"})
+    assert proc.off_cpu is None and os.sched_getaffinity(proc.pid) == allowed
+    rec.close()
+    again = McapRecorder(tmp_path / "b.mcap", _cfg("process", "record.flush_period_s=100"), _info())
+    assert again._proc is proc and proc.off_cpu is not None
+    assert os.sched_getaffinity(proc.pid) == allowed - {proc.off_cpu}
+    again.close()

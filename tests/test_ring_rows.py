@@ -337,3 +337,58 @@ def test_non_finite_values_of_a_ring_row_are_left_out_of_the_decoded_log(tmp_pat
     assert "qdot_applied" not in cmd[1] and cmd[1]["unset"] == ["qdot_applied"]
     assert cmd[2]["qdot_applied"] == [-2.0, -4.0, -6.0] and cmd[1]["qdot_cmd"] == [1.0, 2.0, 3.0]
     assert cmd[0] == {"k": 0, "t": 0.0, "qdot_cmd": [0.0, 0.0, 0.0], "qdot_applied": [0.0, 0.0, 0.0]}
+
+
+# == events in the ring (RowRing.put_event) ======================================================
+def test_an_event_takes_the_rows_its_bytes_need_and_reads_back_whole() -> None:
+    """Each row carries 8 * (width - 12) bytes of JSON after its scalars; an event of exactly
+    that many takes one row, one byte more two; what comes back is the bytes and time put in."""
+    ring = _ring(rows=16)
+    per = 8 * (WIDTH - 12)
+    assert (ring.event_rows(0), ring.event_rows(1), ring.event_rows(per), ring.event_rows(per + 1)) == (1, 1, 1, 2)
+    payloads = [b"", b'{"kind":"x"}', bytes(range(256)) * 3 + b"z" * (per - 768), b"\x00" + b"y" * per]
+    ns_list = [0, 7, 2**62 + 1, -(2**63)]  # an int64 of any size, exactly (not a float64's 53 bits)
+    for ns, payload in zip(ns_list, payloads, strict=True):
+        at = ring.count
+        assert ring.put_event(ns, payload, wall=3.5) is True
+        assert ring.count == at + ring.event_rows(len(payload)) == ring.committed()
+        assert ring.event_at(at) == (ns, payload, ring.event_rows(len(payload)))
+    assert ring.event_heads(0, ring.count) == [0, 1, 2, 3]
+    assert ring.rows[0, 11] == 3.5  # the loop's wall clock, as an iteration's row has it
+
+
+def test_events_among_rows_and_across_the_wrap_are_found_in_order() -> None:
+    ring = _ring(rows=12)
+    per = 8 * (WIDTH - 12)
+    for k in range(10):
+        assert ring.put(_rec(k)) is True
+    ring.done(10)  # the writer took them
+    big = b"a" * per + b"b" * per + b"c"  # three rows: 10, 11 and (wrapped) 0
+    assert ring.full(3) is False and ring.put_event(123, big) is True
+    assert ring.put(_rec(10)) is True  # row 13 (slot 1)
+    assert ring.event_heads(10, 14) == [10]
+    assert ring.event_at(10) == (123, big, 3)
+    assert ring.event_heads(0, 10) == []  # iterations' rows are no events (their flags < 256)
+    (head, _), = (row_record(ring.layout, r, [""]) for r in ring.block(13, 14)[0])
+    assert head[0] == 10  # the row after the event is the iteration's
+
+
+def test_an_event_too_long_or_with_a_time_out_of_int64_is_refused() -> None:
+    ring = _ring(rows=64)
+    per = 8 * (WIDTH - 12)
+    assert ring.put_event(0, b"x" * per * 8) is True  # MAX_EVENT_ROWS
+    assert ring.put_event(0, b"x" * (per * 8 + 1)) is False
+    assert ring.put_event(2**63, b"{}") is False and ring.put_event(-(2**63) - 1, b"{}") is False
+    small = _ring(rows=7)
+    assert small.put_event(0, b"x" * (per + 1)) is False  # 2 rows > a quarter of 7
+    assert small.put_event(0, b"x" * per) is True
+    assert ring.count == 8 and small.count == 1  # nothing written by a refusal
+
+
+def test_full_counts_the_rows_asked_for() -> None:
+    ring = _ring(rows=4)
+    for k in range(3):
+        assert ring.put(_rec(k)) is True
+    assert ring.full(1) is False and ring.full(2) is True
+    ring.done(1)
+    assert ring.full(2) is False and ring.full(3) is True

@@ -372,6 +372,8 @@ def test_rows_a_message_encoded_first_count_as_rows_coming(tmp_path: Path) -> No
     b = Bench(tmp_path)
     p = b.open(1, slot=0)
     b.srv.catch_up(b.srv.committed())
+    assert b.srv.flush_due(50.0) == POLL_ACTIVE_S  # just opened: the run's rows come next
+    b.srv.catch_up(b.srv.committed())
     assert b.srv.flush_due(50.0) == POLL_S  # nothing came
     counts = b.srv.committed()  # the serving loop reads the counts, then the messages
     b.put(1, 0, wall=100.0)
@@ -387,6 +389,40 @@ def test_rows_a_message_encoded_first_count_as_rows_coming(tmp_path: Path) -> No
     assert b.srv.flush_due(50.0) == POLL_S
     b.close(1)
     assert _ks(p) == [0, 1] and [e["kind"] for e in messages(p, T_EVENT)] == ["mode_switch"]
+
+
+def _all_messages(path: Path) -> list[tuple[str, int, bytes]]:
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def test_events_in_the_ring_are_written_where_their_messages_were(tmp_path: Path) -> None:
+    """The same run twice: its events as messages (each after the ring's rows before it) and as
+    ring rows (RowRing.put_event), one of them longer than a row, another across the ring's
+    wrap: the logs hold the same messages (topic, log time, bytes: the events' /rosout lines too)
+    in the same order; the rows the writer took are free again."""
+    b = Bench(tmp_path, slots=2)
+    p_msg, p_ring = b.open(1, slot=0), b.open(2, slot=1)
+    per = 8 * (LAYOUT.width - 12)
+    evs = [orjson.dumps({"t": 0.04 * k, "kind": "mode_switch", "data": {"k": k, "pad": "x" * (per if k == 5 else 0)}})
+           for k in range(8)]
+    k = 0
+    for _look in range(4):  # four looks of the writer, 2 rows and 2 events between each
+        for _ in range(2):
+            for rid in (1, 2):
+                b.put(rid, k, wall=100.0)
+            b.srv.handle(_batch(1, b.rings[1].count, ("m", T_EVENT, 40 * MS * k, evs[k])))
+            assert b.rings[2].put_event(40 * MS * k, evs[k], wall=100.0) is True
+            k += 1
+        b.srv.catch_up(b.srv.committed())
+        assert b.rings[2].counters[1] == b.rings[2].count  # all taken (the ring of 8 rows wrapped)
+    b.close(1)
+    b.close(2)
+    assert b.rings[2].count > CAP
+    got_msg, got_ring = _all_messages(p_msg), _all_messages(p_ring)
+    assert got_ring == got_msg
+    assert [m["data"]["k"] for m in messages(p_ring, T_EVENT)] == list(range(8))
+    assert _ks(p_ring) == list(range(8))
 
 
 def test_flush_due_waits_the_poll_period_at_most_and_forever_with_no_log(tmp_path: Path) -> None:
@@ -409,6 +445,8 @@ def test_rows_coming_make_the_next_look_sooner(tmp_path: Path) -> None:
     b = Bench(tmp_path, clock)
     b.open(1, slot=0, flush_period=1.0, wall0=100.0)
     b.open(2, slot=1, flush_period=1.0, wall0=100.0)
+    b.srv.catch_up(b.srv.committed())
+    assert b.srv.flush_due(50.0) == POLL_ACTIVE_S  # logs just opened: their runs' rows come next
     b.srv.catch_up(b.srv.committed())
     assert b.srv.flush_due(50.0) == POLL_S  # nothing came
     b.put(2, 0, wall=100.0)  # rows in the second ring only

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from spjctl.record.ring import WALL, RowLayout, RowRing
+from spjctl.record.schemas import T_EVENT
 from spjctl.record.writer import _all_finite, _LogWriter, _unpack, error_text, write_ring_rows
 
 Clock = Callable[[], float]
@@ -124,6 +125,18 @@ class _WriterProcess:
             allowed = os.sched_getaffinity(0)
             if len(allowed) > 1:
                 os.sched_setaffinity(self.pid, allowed - {cpu})
+
+    def let_on_every_cpu(self) -> None:
+        """Undo :meth:`keep_off_this_cpu` while the loop waits for the writer (the final safety
+        stop's sync): the loop's CPU is idle then, and the writer may take it when the other one
+        is busy (a shared machine). The next :meth:`keep_off_this_cpu` keeps it off again.
+        Measured (180 deg episode, 100 pairs in one process, load 1.7-2.0): from the last
+        iteration to run_loop's return 5.0 / 4.7 ms pinned, 4.1 / 4.1 ms let on every CPU."""
+        if self.off_cpu is None:
+            return
+        self.off_cpu = None
+        with contextlib.suppress(AttributeError, OSError):
+            os.sched_setaffinity(self.pid, os.sched_getaffinity(0))
 
     def give_back(self, slot: int) -> None:
         """The slot's log was closed and acknowledged: the child reads it no more."""
@@ -241,12 +254,30 @@ class _OpenLog:
         self.dirty = False
 
     def catch_up(self, upto: int) -> None:
-        """Encode the ring's rows up to ``upto`` (committed by the loop), then free them."""
+        """Encode the ring's rows up to ``upto`` (committed by the loop), then free them; an
+        event's rows (:meth:`RowRing.put_event`) are written where they are, as its message was."""
         ring = self.ring
         if ring is None or upto <= self.done:
             return
+        at = self.done
+        for head in ring.event_heads(at, upto):
+            if head > at:
+                self._rows(at, head)
+            ns, payload, n = ring.event_at(head)
+            self.apply(("m", T_EVENT, ns, payload))
+            at = head + n
+        if at < upto:
+            self._rows(at, upto)
+        self.done = upto
+        ring.done(upto)
+
+    def _rows(self, start: int, stop: int) -> None:
+        """Encode the iterations' rows [start, stop), closing the chunk after the row at which the
+        loop's wall clock passed the flush period."""
+        ring = self.ring
+        assert ring is not None
         period, layout = self.flush_period, ring.layout
-        for blk in ring.block(self.done, upto):
+        for blk in ring.block(start, stop):
             start = 0
             walls = blk[:, WALL].tolist()
             for i, wall in enumerate(walls):
@@ -258,8 +289,6 @@ class _OpenLog:
                 write_ring_rows(self.w, layout, [blk[start:]], self.reasons)
                 self.dirty = True
             self.last_wall = walls[-1]
-        self.done = upto
-        ring.done(upto)
 
     def _flush(self, wall: float) -> None:
         self.w.flush()
@@ -340,6 +369,9 @@ class Server:
                     wall0 = self.clock()
                 self.logs[rid] = _OpenLog(_LogWriter(Path(path), law, meta, viz), ring, flush_period, wall0,
                                           self.clock)
+                # Its run's rows come next: the first look POLL_ACTIVE_S away, not POLL_S (a 180 deg
+                # episode is ~15 ms: its whole first half was the final safety stop's backlog).
+                self._fed = ring is not None
             else:
                 _, _, upto, heads, sizes, blob, tail = msg
                 closing = any(op[0] == "c" for op in tail)

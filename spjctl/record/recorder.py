@@ -373,7 +373,7 @@ class McapRecorder:
             return False
         return True
 
-    def _room(self) -> None:
+    def _room(self, rows: int = 1) -> None:
         """The ring is full. Inline: encode it. Process: wait for the writer, which is behind
         (a loaded machine); as long as it makes progress the loop waits, never drops a row;
         a writer that frees nothing for RING_STALL_S fails the log (record_failed)."""
@@ -382,9 +382,11 @@ class McapRecorder:
             self._drain()
             return
         since = time.monotonic()
-        # Any row the writer frees ends the wait (the ring is never fuller than full): every
-        # round of this loop is one without progress.
-        while ring.full():
+        freed = ring.freed
+        # Any row the writer frees restarts the stall clock (an event waits for several rows).
+        while ring.full(rows):
+            if ring.freed != freed:
+                since, freed = time.monotonic(), ring.freed
             self._check()
             if self._failed is not None:
                 return
@@ -495,8 +497,27 @@ class McapRecorder:
                 self._sync(op, ("f",))  # on disk when this returns, as with the inline writer
             else:
                 self._drain(op, ("f",))
-        else:
+        elif self._proc is None or not self._ring_event(op[2], op[3]):
             self._drain(op)  # queued iterations first: the file stays in time order
+
+    def _ring_event(self, ns: int, payload: bytes) -> bool:
+        """The writer process's ring carries the event, after the rows before it (False: too
+        long for it, sent the slow way). As durable as a message: the writer reads every row
+        committed, events too, when the loop's process dies (its pipe's EOF)."""
+        ring = self._ring
+        n = ring.event_rows(len(payload))
+        if not ring.carries_event(n, ns):
+            return False
+        if self._failed is not None:
+            return True  # (nothing is recorded any more, as _drain)
+        if ring.count + n - ring.freed > ring.capacity and ring.full(n):
+            self._room(n)
+            if self._failed is not None:
+                return True
+        if not ring.put_event(ns, payload, time.monotonic()):
+            return False
+        self._check_file()
+        return True
 
     def _sync(self, *tail: tuple[Any, ...]) -> None:
         """Send the ring's rows and the ``tail`` operations, and wait until the writer process has
@@ -508,6 +529,8 @@ class McapRecorder:
         assert proc is not None
         if self._failed is not None:
             return
+        if tail:  # the loop waits: its CPU is the writer's too until the next recorder
+            proc.let_on_every_cpu()
         try:
             with _signals_held():  # (a message is never cut in two)
                 proc.send(("b", self._rid, self._ring.count, [], [], b"", (*tail, ("s",))))

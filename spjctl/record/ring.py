@@ -16,6 +16,11 @@ Row layout (``RowLayout``; n joints, p points), float64 each::
     q (n), s (2p), Z (p), cMo (16), eJe (6n), cMo_true (16), qdot_cmd (n), qdot_applied (n),
     fMc_true (16), fMo_true (16)
 
+An event (:meth:`RowRing.put_event`: a ``/spjctl/events`` message, its log time and JSON) takes one
+or more rows of its own, in order with the iterations' rows: each says ``F_EVENT`` (the first) or
+``F_EVENT_MORE`` in ``flags``, the log time (int64) in place of ``t``, the rows it takes in place of
+``reason id``, the JSON's length in place of ``sigma``, ``wall``; the JSON fills the rest of its rows.
+
 An absent array (None) is written as zeros and its flag left clear. The ring's counters are three
 int64 in front of the rows: rows committed (written by the loop, after the row's numbers), rows
 done (written by the writer once it has encoded them) and "failed" (set by the writer when the log
@@ -37,6 +42,10 @@ from spjctl.step import ControlOutput
 N_SCALARS = 12
 K, T, FLAGS, REASON, SIGMA, LAM, DELTA, ERR_NORM, ERR_INF, COND, RANK, WALL = range(12)
 F_VALID, F_OUT, F_TIE, F_CMO, F_EJE, F_CMO_TRUE, F_FMC, F_FMO = (1 << i for i in range(8))
+F_EVENT, F_EVENT_MORE = 1 << 8, 1 << 9  # an event's first row, its other rows (an iteration's flags are < 256)
+#: An event row's scalars: 0, the log time (ns, int64), flags, rows, bytes, six zeros, wall.
+_EVENT_HEAD = struct.Struct("<dq10d")
+MAX_EVENT_ROWS = 8  # a longer event goes the slow way (a message to the writer)
 
 _F64 = np.dtype(np.float64)  # the canonical instance: an array of float64 has this very object
 _SCALARS = struct.Struct("<12d")
@@ -108,12 +117,44 @@ class RowRing:
         self.target_M = None
 
     # -- the loop's side ---------------------------------------------------------------------
-    def full(self) -> bool:
-        """No free row (as far as the writer's done count, re-read here, says)."""
-        if self.count - self.freed < self.capacity:
+    def full(self, rows: int = 1) -> bool:
+        """Fewer than ``rows`` free rows (as far as the writer's done count, re-read here, says)."""
+        if self.count + rows - self.freed <= self.capacity:
             return False
         self.freed = int(self.counters[1])
-        return self.count - self.freed >= self.capacity
+        return self.count + rows - self.freed > self.capacity
+
+    def event_rows(self, nbytes: int) -> int:
+        """Rows an event of ``nbytes`` of JSON takes (:meth:`put_event`)."""
+        per = self._stride - _EVENT_HEAD.size
+        return max(1, -(-nbytes // per))
+
+    def carries_event(self, rows: int, ns: int) -> bool:
+        """Whether :meth:`put_event` takes an event of ``rows`` rows at log time ``ns``."""
+        return rows <= MAX_EVENT_ROWS and 4 * rows <= self.capacity and -(1 << 63) <= ns < (1 << 63)
+
+    def put_event(self, ns: int, payload: bytes, wall: float = 0.0) -> bool:
+        """Copy one event (log time ``ns``, its JSON ``payload``) into the next rows and commit
+        them: True. False when it takes more than :data:`MAX_EVENT_ROWS` or more than a quarter
+        of the ring, or its time is not an int64 (the caller sends it the slow way). The caller
+        made sure :meth:`event_rows` rows are free (:meth:`full`). No system call and nothing
+        for the writer to wake up for: it reads the event at its next look, in order with the rows
+        (a message to the writer cost the loop ~40 us of pipe write and wake-up, measured)."""
+        n = self.event_rows(len(payload))
+        if not self.carries_event(n, ns):
+            return False
+        stride, head, per = self._stride, _EVENT_HEAD.size, self._stride - _EVENT_HEAD.size
+        mv, cap, c = self._mv, self.capacity, self.count
+        size = len(payload)
+        for j in range(n):
+            o = ((c + j) % cap) * stride
+            flag = F_EVENT if j == 0 else F_EVENT_MORE
+            mv[o : o + head] = _EVENT_HEAD.pack(0.0, ns, flag, n, size, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, wall)
+            part = payload[j * per : (j + 1) * per]
+            mv[o + head : o + head + len(part)] = part
+        self.count = c = c + n  # (our count first, as put)
+        self.counters[0] = c
+        return True
 
     def put(self, rec: IterationRecord, wall: float = 0.0) -> bool | str:
         """Copy one iteration into the next row and commit it: True. False when the layout cannot
@@ -222,6 +263,24 @@ class RowRing:
 
     def done(self, n: int) -> None:
         self.counters[1] = n
+
+    def event_heads(self, start: int, stop: int) -> list[int]:
+        """The rows in [start, stop) that begin an event (absolute row numbers, in order)."""
+        out: list[int] = []
+        at = start
+        for blk in self.block(start, stop):
+            out.extend((np.flatnonzero(blk[:, FLAGS] == F_EVENT) + at).tolist())
+            at += len(blk)
+        return out
+
+    def event_at(self, i: int) -> tuple[int, bytes, int]:
+        """(log time ns, JSON, rows taken) of the event that begins at row ``i``."""
+        stride, head, cap = self._stride, _EVENT_HEAD.size, self.capacity
+        o = (i % cap) * stride
+        _, ns, _, n, size, *_ = _EVENT_HEAD.unpack_from(self._mv, o)
+        n, size = int(n), int(size)
+        parts = [bytes(self._mv[((i + j) % cap) * stride + head : ((i + j) % cap + 1) * stride]) for j in range(n)]
+        return ns, b"".join(parts)[:size], n
 
     def fail(self) -> None:
         """The writer's side: this log failed (the loop then reads why from the pipe)."""
