@@ -335,11 +335,12 @@ class FastStep:
         ctrl = self.ctrl
         if self.delegate:
             return ctrl.reference_step(s, Z, cMo, eJe)
-        s_flat = np.asarray(s, dtype=np.float64).reshape(-1)
+        # (a float64 array, what cameras give, is taken as it is: asarray would return it anyway)
+        s_flat = (s if type(s) is np.ndarray and s.dtype == np.float64 else np.asarray(s, dtype=np.float64)).reshape(-1)
         e = s_flat - self.s_star
         el = e.tolist()
         sl = s_flat.tolist()
-        zl = np.asarray(Z, dtype=np.float64).tolist()
+        zl = (Z if type(Z) is np.ndarray and Z.dtype == np.float64 else np.asarray(Z, dtype=np.float64)).tolist()
         err_norm = math.sqrt(e.dot(e))  # = np.linalg.norm(e) (sqrt of the same ddot)
         err_inf = max(map(abs, el))
         delta = self._delta(cMo)

@@ -113,7 +113,8 @@ class MetricsAccumulator:
     def finish(self) -> Metrics:
         last = self._last
         if last is not None:
-            t_err = np.linalg.norm(last[:3, 3] - self.cdMo[:3, 3])
+            d = last[:3, 3] - self.cdMo[:3, 3]
+            t_err = math.sqrt(d.dot(d))  # = np.linalg.norm(d): the sqrt of the same ddot
             r_err = rotation_angle(last[:3, :3] @ self.cdMo[:3, :3].T)
             self.m.final_translation_mm = float(t_err * 1e3)
             self.m.final_rotation_deg = math.degrees(r_err)

@@ -134,6 +134,7 @@ class Supervisor:
         self.driver = driver
         self.sink = sink
         self.n = info.n_joints
+        self._shape = (self.n,)  # a command's and a reading's shape
         for name in ("q_min", "q_max", "qdot_max"):
             # One value per joint: the per-joint checks below zip these tables with the readings
             # and commands, and a short table would leave a joint unchecked.
@@ -222,7 +223,7 @@ class Supervisor:
         q = obs.q
         if type(q) is not np.ndarray or q.dtype != np.float64:
             q = np.asarray(q, dtype=np.float64)
-        if q.shape != (self.n,):
+        if q.shape != self._shape:
             self._feedback_fault(q, obs)
         ql = q.tolist()
         # A sum is finite iff every term is, unless it overflows: then the exact test decides.
@@ -360,7 +361,7 @@ class Supervisor:
         """Send a command that went through :meth:`limit` (or a zero hold)."""
         if type(qdot) is not np.ndarray or qdot.dtype != np.float64:
             qdot = np.asarray(qdot, dtype=np.float64)
-        if qdot.shape != (self.n,):  # never to the arm, nor into the feedback check's commands in effect
+        if qdot.shape != self._shape:  # never to the arm, nor into the feedback check's commands in effect
             raise ValueError(f"a command of shape {qdot.shape} for an arm of {self.n} joints")
         self._check("before sending a command")
         if self.dry_run:

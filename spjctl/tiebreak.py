@@ -76,24 +76,31 @@ class ArmKinematics(Protocol):
 
 def rotation_vector(R: Array) -> Array:
     """Axis x angle of a rotation matrix (the log map), robust near 0 and pi."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R[:3, :3].tolist()
+    return np.array(_rotation_floats(R[:3, :3].tolist(), R))
+
+
+def _rotation_floats(rows: list[list[float]], M: Array) -> tuple[float, float, float]:
+    """:func:`rotation_vector` of the rotation block of ``M`` (3x3 or 4x4), whose rows (at least
+    their first three entries) are ``rows``, as three floats."""
+    (r00, r01, r02, *_), (r10, r11, r12, *_), (r20, r21, r22, *_) = rows[:3]
     # Python floats: the same IEEE operations as np.trace (r00 + r11 + r22, in this order) and
     # the elementwise NumPy forms, bit for bit, without NumPy's per-call overhead (IK hot loop).
     c = max(-1.0, min(1.0, (r00 + r11 + r22 - 1.0) / 2.0))
     angle = math.acos(c)
     v0, v1, v2 = r21 - r12, r02 - r20, r10 - r01
     if angle < 1e-7:
-        return np.array((0.5 * v0, 0.5 * v1, 0.5 * v2))
+        return (0.5 * v0, 0.5 * v1, 0.5 * v2)
     if math.pi - angle < 1e-4:  # axis from the symmetric part: R = 2nn' - I near pi
         v = np.array((v0, v1, v2))
-        B = (R + np.eye(3)) / 2.0
+        B = (M[:3, :3] + np.eye(3)) / 2.0
         i = int(np.argmax(np.diag(B)))
         n = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
         if n @ v < 0.0:
             n = -n
-        return angle * n
+        a0, a1, a2 = (angle * n).tolist()
+        return (a0, a1, a2)
     f = angle / (2.0 * math.sin(angle))
-    return np.array((f * v0, f * v1, f * v2))
+    return (f * v0, f * v1, f * v2)
 
 
 try:  # the gufunc behind np.linalg.solve(a, b) for a 1-D b (NumPy >= 1.25 and 2.x): same bits
@@ -130,6 +137,10 @@ def _compiled(model: ArmKinematics) -> bool:
     return type(model) is DHChain and native.available()
 
 
+#: id(chain) -> (chain, its native.dh_params): a frozen DHChain's constants, taken once per process.
+_PARAMS: dict[int, tuple[DHChain, Array]] = {}
+
+
 def fused_fk(model: ArmKinematics) -> Callable[[Array], tuple[Array, Array]] | None:
     """q -> (fMe(q), eJe(q)) from one pass over the joints, None when the model has no such call.
 
@@ -140,7 +151,12 @@ def fused_fk(model: ArmKinematics) -> Callable[[Array], tuple[Array, Array]] | N
     fused = getattr(model, "fMe_eJe", None)
     if fused is None or not _compiled(model):
         return fused
-    params, tool = native.dh_params(model), model.tool  # type: ignore[attr-defined]
+    got = _PARAMS.get(id(model))
+    if got is None or got[0] is not model:
+        if len(_PARAMS) >= 16:  # models are a few module constants; a test's throwaway chains do not pile up
+            _PARAMS.clear()
+        got = _PARAMS[id(model)] = (model, native.dh_params(model))  # the chain is kept: its id stays its own
+    params, tool = got[1], model.tool  # type: ignore[attr-defined]
 
     def compiled(q: Array) -> tuple[Array, Array]:
         try:
@@ -163,7 +179,9 @@ def ik(model: ArmKinematics, q0: Array, fMe_goal: Array, iterations: int = 200, 
         else:
             M = model.fMe(q)
         dM = inv_h(M) @ fMe_goal  # goal in the end-effector frame
-        err = np.concatenate([dM[:3, 3], rotation_vector(dM[:3, :3])])
+        rows = dM.tolist()
+        # = np.concatenate([dM[:3, 3], rotation_vector(dM[:3, :3])]): the same floats, one array
+        err = np.array((rows[0][3], rows[1][3], rows[2][3], *_rotation_floats(rows, dM)))
         if math.sqrt(err.dot(err)) < tol:  # = np.linalg.norm(err) (sqrt of the same dot)
             return q
         if fused is None:

@@ -265,3 +265,74 @@ def test_reprojection_floats_equal_the_numpy_form() -> None:
         a = _reprojection_px(R9, t3, P.tolist(), uv.tolist(), K.tolist())
         b = former(R9, t3, uv.tolist())
         assert a == b or (math.isnan(a) and math.isnan(b))
+
+
+def test_rotation_floats_of_a_4x4_pose_equal_rotation_vector_of_its_block() -> None:
+    """The IK's error takes the log map from the rows of the 4x4 pose dM (the same floats as
+    rotation_vector(dM[:3, :3]), near 0 and near pi too)."""
+    from spjctl.tiebreak import _rotation_floats
+
+    rng = np.random.default_rng(11)
+    for i in range(600):
+        a, b, c = rng.uniform(-math.pi, math.pi, 3)
+        R = [rot_z(a) @ rot_y(b) @ rot_x(c), rot_z(a * 1e-9), rot_z(math.pi - abs(a) * 1e-5) @ rot_x(b * 1e-6),
+             np.eye(3), rot_z(math.pi)][i % 5]
+        M = np.eye(4)
+        M[:3, :3], M[:3, 3] = R, rng.normal(size=3)
+        assert _bits(np.array(_rotation_floats(M.tolist(), M))) == _bits(_rotation_vector_numpy(R))
+
+
+def _ik_numpy_error(model: object, q0: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+    """tiebreak.ik with its error as it was built before (np.concatenate of the array forms)."""
+    from spjctl.geometry import inv_h
+    from spjctl.tiebreak import _DAMP
+
+    q = np.array(q0, dtype=np.float64)
+    for _ in range(200):
+        M, J = model.fMe_eJe(q)  # type: ignore[attr-defined]
+        dM = inv_h(M) @ goal
+        err = np.concatenate([dM[:3, 3], _rotation_vector_numpy(dM[:3, :3])])
+        if np.linalg.norm(err) < 1e-9:
+            return q
+        dq = J.T @ np.linalg.solve(J @ J.T + _DAMP, err)
+        step = float(np.max(np.abs(dq)))
+        if step > 0.2:
+            dq *= 0.2 / step
+        q = q + dq
+    return None
+
+
+def test_ik_gives_the_numpy_forms_joint_vector() -> None:
+    from drivers.models import viper850
+    from spjctl.tiebreak import ik
+
+    chain = viper850.CHAIN
+    rng = np.random.default_rng(17)
+    for i in range(30):
+        q_goal = rng.uniform(-2.0, 2.0, 6)
+        seed = q_goal + rng.normal(0.0, 0.4 if i % 3 else 2.5, 6)
+        got, want = ik(chain, seed, chain.fMe(q_goal)), _ik_numpy_error(chain, seed, chain.fMe(q_goal))
+        assert (got is None) == (want is None)
+        if got is not None:
+            assert _bits(got) == _bits(want)
+
+
+def test_the_compiled_walks_constants_are_kept_per_chain() -> None:
+    """fused_fk keeps each chain's constants once; another chain (even at a reused id) gets its own."""
+    from drivers.models import jaco2, viper850
+    from spjctl import native
+    from spjctl.kinematics import DHChain
+    from spjctl.tiebreak import _PARAMS, fused_fk
+
+    if not native.available():
+        pytest.skip(f"the compiled twin is not in use here: {native.status()}")
+    q = np.linspace(-1.0, 1.0, 6)
+    for chain in (viper850.CHAIN, DHChain(viper850.CHAIN.rows, tool=viper850.CHAIN.tool)):
+        f = fused_fk(chain)
+        assert f is not None and _PARAMS[id(chain)][0] is chain
+        for a, b in zip(f(q), chain.fMe_eJe(q), strict=True):
+            assert _bits(a) == _bits(b)
+    f = fused_fk(jaco2.CHAIN)
+    q7 = np.linspace(-1.0, 1.0, jaco2.CHAIN.n)
+    for a, b in zip(f(q7), jaco2.CHAIN.fMe_eJe(q7), strict=True):
+        assert _bits(a) == _bits(b)
