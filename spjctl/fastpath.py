@@ -62,6 +62,9 @@ from spjctl.geometry import inv_h, roll_error, twist_transform
 from spjctl.step import SIGMA_FULL, SIGMA_RFM, ControlOutput
 
 Array = np.ndarray
+#: float64's dtype: a float64 array's dtype is this object (an identity test is ~2x cheaper than ==; an
+#: equal dtype that is not it takes the converting path, which gives the same numbers).
+_F64 = np.dtype(np.float64)
 
 try:  # the gufunc np.linalg.svd(a, full_matrices=False) calls (NumPy >= 1.25 and 2.x)
     from numpy.linalg import _umath_linalg
@@ -336,11 +339,11 @@ class FastStep:
         if self.delegate:
             return ctrl.reference_step(s, Z, cMo, eJe)
         # (a float64 array, what cameras give, is taken as it is: asarray would return it anyway)
-        s_flat = (s if type(s) is np.ndarray and s.dtype == np.float64 else np.asarray(s, dtype=np.float64)).reshape(-1)
+        s_flat = (s if type(s) is np.ndarray and s.dtype is _F64 else np.asarray(s, dtype=np.float64)).reshape(-1)
         e = s_flat - self.s_star
         el = e.tolist()
         sl = s_flat.tolist()
-        zl = (Z if type(Z) is np.ndarray and Z.dtype == np.float64 else np.asarray(Z, dtype=np.float64)).tolist()
+        zl = (Z if type(Z) is np.ndarray and Z.dtype is _F64 else np.asarray(Z, dtype=np.float64)).tolist()
         err_norm = math.sqrt(e.dot(e))  # = np.linalg.norm(e) (sqrt of the same ddot)
         err_inf = max(map(abs, el))
         delta = self._delta(cMo)

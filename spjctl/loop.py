@@ -25,6 +25,10 @@ from spjctl.safety import SAFETY_REASONS, SafetyStop, Supervisor
 from spjctl.sink import IterationRecord, NullSink, RecordError, Sink
 from spjctl.target import Target
 
+#: float64's dtype: a float64 array's dtype is this object (an identity test is ~2x cheaper than ==; an
+#: equal dtype that is not it takes the converting path, which gives the same numbers).
+_F64 = np.dtype(np.float64)
+
 REASONS = {
     "converged": "|e|_2 fell below loop.threshold",
     "settled": "a noisy camera's |e|_2 stayed below loop.settle_factor x its noise floor for "
@@ -197,7 +201,7 @@ def run_loop(
                     detail = f"|e|_2 < {settle:.3g} for {streak} iterations (since k = {k - streak + 1})"
                     break
             qdot = out.qdot
-            if type(qdot) is np.ndarray and qdot.dtype == np.float64 and qdot.ndim == 1:
+            if type(qdot) is np.ndarray and qdot.dtype is _F64 and qdot.ndim == 1:
                 cmd_l = qdot.tolist()
                 finite = math.isfinite(sum(cmd_l))  # = _finite(qdot), on the floats taken once
             else:  # what a law should not return: the general forms

@@ -58,6 +58,9 @@ if TYPE_CHECKING:
     from spjctl.sink import Sink
 
 Array = np.ndarray
+#: float64's dtype: a float64 array's dtype is this object (an identity test is ~2x cheaper than ==; an
+#: equal dtype that is not it takes the converting path, which gives the same numbers).
+_F64 = np.dtype(np.float64)
 
 #: Stop reasons the supervisor and robot drivers add to :data:`spjctl.loop.REASONS`.
 SAFETY_REASONS = {
@@ -221,7 +224,7 @@ class Supervisor:
         the same comparisons as :meth:`_feedback_fault`, which words the refusal.
         """
         q = obs.q
-        if type(q) is not np.ndarray or q.dtype != np.float64:
+        if type(q) is not np.ndarray or q.dtype is not _F64:
             q = np.asarray(q, dtype=np.float64)
         if q.shape != self._shape:
             self._feedback_fault(q, obs)
@@ -298,13 +301,13 @@ class Supervisor:
         On Python floats where only a decision is made (finiteness, ratios, the look-ahead);
         a command that changes is scaled as an array, with the same IEEE operations as before.
         """
-        if type(qdot) is not np.ndarray or qdot.dtype != np.float64:
+        if type(qdot) is not np.ndarray or qdot.dtype is not _F64:
             qdot = np.asarray(qdot, dtype=np.float64)
         ql = qdot.ravel().tolist()
         if len(ql) != self.n:  # before anything counts or scales it (the per-joint tables are n long)
             raise ValueError(f"a command of {len(ql)} values for an arm of {self.n} joints")
         # float64 like the command (a reading with a None in an object array is then NaN, refused below)
-        q = obs.q if type(obs.q) is np.ndarray and obs.q.dtype == np.float64 else np.asarray(obs.q, dtype=np.float64)
+        q = obs.q if type(obs.q) is np.ndarray and obs.q.dtype is _F64 else np.asarray(obs.q, dtype=np.float64)
         qo = q.ravel().tolist()
         # A sum is finite iff every term is, unless it overflows: then the exact test decides.
         if not math.isfinite(sum(ql) + sum(qo)) and not (all(map(math.isfinite, ql)) and all(map(math.isfinite, qo))):
@@ -359,7 +362,7 @@ class Supervisor:
 
     def send(self, qdot: Array) -> None:
         """Send a command that went through :meth:`limit` (or a zero hold)."""
-        if type(qdot) is not np.ndarray or qdot.dtype != np.float64:
+        if type(qdot) is not np.ndarray or qdot.dtype is not _F64:
             qdot = np.asarray(qdot, dtype=np.float64)
         if qdot.shape != self._shape:  # never to the arm, nor into the feedback check's commands in effect
             raise ValueError(f"a command of shape {qdot.shape} for an arm of {self.n} joints")

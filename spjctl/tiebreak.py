@@ -318,13 +318,14 @@ class TieBreak:
                 return None
             return self.latched
         goal_tie = math.isfinite(delta) and math.pi - abs(delta) <= self.band
-        w = float(self.cVe5 @ eJe[:, self.joint])
-        self._sw = 1.0 if w >= 0.0 else -1.0
         if stall and not goal_tie:  # push on the way the law was going (it shrinks |delta|)
             self.latched = law_dir
             return law_dir
         if not (roundoff or goal_tie):
             return None
+        # The arm's roll rate per joint rate: only a choice reads it (most calls end above).
+        w = float(self.cVe5 @ eJe[:, self.joint])
+        self._sw = 1.0 if w >= 0.0 else -1.0
         if self.choice is None:
             self.choice = self._choose(delta, w, cMo)
         d = self.direction()

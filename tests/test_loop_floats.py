@@ -358,3 +358,38 @@ def test_a_sink_derived_from_null_sink_still_gets_every_iteration() -> None:
     finally:
         d.close()
     assert res.reason == "budget" and sink.ks == list(range(12))
+
+
+@pytest.mark.parametrize("dtype", [np.dtype(np.float64, metadata={"unit": "rad"}), np.dtype(">f8")], ids=["meta", "be"])
+def test_float64_arrays_of_another_dtype_object_give_the_same_numbers(dtype: np.dtype) -> None:
+    """The hot path tests a float64 array by its dtype's identity; an equal dtype that is another
+    object (with metadata) or a byte-swapped float64 takes the converting path: the same results."""
+    from spjctl.controller import SIGMA_FULL
+    from spjctl.loop import build_controller
+    from spjctl.target import Target
+
+    cfg = load_config(None, ["driver=viper850-sim", "record.enabled=false"])
+    d = make_driver(cfg)
+    try:
+        obs = d.read()
+        eJe = d.eJe(obs.q)
+        odd = Observation(obs.t, obs.q.astype(dtype), obs.s.astype(dtype), obs.Z.astype(dtype), obs.cMo)
+        g1, g2 = Supervisor(cfg, d, NullSink()), Supervisor(cfg, d, NullSink())
+        g1.check_feedback(obs, 4)
+        g2.check_feedback(odd, 4)
+        assert g1._ql_prev == g2._ql_prev
+        qdot = np.array([0.3, -0.2, 0.1, 0.5, -0.4, 9.0])
+        a1, n1 = g1.limit_ahead(qdot, obs)
+        a2, n2 = g2.limit_ahead(qdot.astype(dtype), odd)
+        assert a1.tobytes() == a2.astype(np.float64).tobytes() and n1 == n2
+        target = Target(cfg)
+        for sigma in (0, SIGMA_FULL):
+            c1, c2 = build_controller(cfg, d, target), build_controller(cfg, d, target)
+            c1.sigma = c2.sigma = sigma
+            o1 = c1.step(obs.s, obs.Z, obs.cMo, eJe, obs.q)
+            o2 = c2.step(odd.s, odd.Z, odd.cMo, eJe, odd.q)
+            assert o1.qdot.tobytes() == o2.qdot.tobytes() and (o1.err_norm, o1.sigma) == (o2.err_norm, o2.sigma)
+        g2.send(a2.astype(dtype))  # a command of that dtype is sent as float64
+        assert g2.prev.dtype == np.float64 and g2._prev_l == a1.tolist()
+    finally:
+        d.close()
