@@ -74,7 +74,9 @@ def run(
     config: ConfigArg = None,
     set_: SetOpt = None,
     driver: Annotated[str | None, typer.Option("--driver", "-d", help="Driver name (see `spjctl drivers`)")] = None,
-    log: Annotated[Path | None, typer.Option("--log", help="MCAP output path")] = None,
+    log: Annotated[str | None, typer.Option(
+        "--log", help="MCAP output path; a folder (an existing one, or a path ending in /): a new log in it"
+    )] = None,
     no_record: Annotated[bool, typer.Option("--no-record", help="Do not write an MCAP log")] = False,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Compute and log commands, never send them")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the --log file if it exists")] = False,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import typer
@@ -10,7 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from spjctl.cli.edge import console, err_console, is_input_error, resolve_config
-from spjctl.config import ConfigError, clip
+from spjctl.config import ConfigError, RunConfig, clip
 from spjctl.console import EXIT_FAIL, EXIT_INTERRUPT, fail_input
 
 
@@ -58,7 +59,26 @@ def metrics_table(title: str, result_reason: str, detail: str, m: dict, dt: floa
     return t
 
 
-def run_command(config: Path | None, set_: list[str] | None, driver: str | None, log: Path | None, no_record: bool,
+def log_target(cfg: RunConfig, log: str | None) -> tuple[RunConfig, Path | None]:
+    """(the config, the --log file) of ``--log``: a folder (an existing one, or a path ending in a
+    slash) is where the run's new log goes, named as in ``record.dir`` (a typer Path would drop
+    the slash: ``--log runs/`` wrote a file named ``runs``)."""
+    if log is None:
+        return cfg, None
+    if not log:
+        raise fail_input("--log: an empty path")
+    path = Path(log).expanduser()
+    if not (log.endswith(("/", os.sep)) or path.is_dir()):
+        return cfg, path
+    from spjctl.config.run import RecordConfig
+
+    if cfg.record.enabled is False:
+        return cfg, path  # refused by run_episode (a log asked for with --no-record)
+    record = RecordConfig.model_validate({**cfg.record.model_dump(), "dir": str(path), "path": None})
+    return cfg.model_copy(update={"record": record}), None
+
+
+def run_command(config: Path | None, set_: list[str] | None, driver: str | None, log: str | None, no_record: bool,
                 dry_run: bool, overwrite: bool, quiet: bool, json_: bool, live: str | None) -> None:
     """The body of ``spjctl run`` (its options and help: :func:`spjctl.cli.run`)."""
     from spjctl.driver import UnknownDriverError
@@ -86,6 +106,7 @@ def run_command(config: Path | None, set_: list[str] | None, driver: str | None,
             raise fail_input(str(exc)) from None
         set_ = ["loop.realtime=true", *(set_ or [])]  # watchable; a --set of the user's wins
     cfg = resolve_config(config, set_, extra)
+    cfg, log_path = log_target(cfg, log)
     if address is not None and not cfg.record.enabled:  # said before the address is announced
         raise fail_input("--live streams what is recorded: it cannot go with record.enabled: false")
     if address is not None:
@@ -97,7 +118,7 @@ def run_command(config: Path | None, set_: list[str] | None, driver: str | None,
     try:
         try:
             with terminate_as_interrupt():
-                result, path = run_episode(cfg, log, overwrite=overwrite, live=address)
+                result, path = run_episode(cfg, log_path, overwrite=overwrite, live=address)
         except BaseException as exc:
             say_driver_warnings(cfg.driver, getattr(exc, "spjctl_reports", None))
             raise
