@@ -58,6 +58,12 @@ def test_axis_values_inclusive_linspace_lists_and_errors() -> None:
             parse_values(bad, "--x")
     with pytest.raises(SweepError, match="FIELD="):
         parse_axis("scenario.roll_deg", "--x")
+    # An empty item was silently dropped: "1,,2" swept 2 values, "1,2," too.
+    for bad, which in (("1,,2", "value 2 of 3"), ("1,2,", "value 3 of 3"), (",5", "value 1 of 2"), (" , ", "value 1")):
+        with pytest.raises(SweepError, match=which):
+            parse_values(bad, "--x")
+    with pytest.raises(SweepError, match="value 2 of 3 is empty"):
+        parse_axis("scenario.roll_deg=0,,180", "--x")
 
 
 def test_law_presets_are_the_papers_table_1_settings() -> None:

@@ -238,7 +238,13 @@ def parse_values(text: Any, where: str) -> tuple[float, ...]:
             raise SweepError(f"{where}: {count} values exceed the episode cap {max_episodes()} (SPJCTL_MAX_EPISODES)")
         return tuple(float(v) for v in np.linspace(start, stop, count))
     elif isinstance(text, str):
-        vals = [parse_value(v) for v in text.split(",") if v.strip()]
+        items = text.split(",")
+        # An empty item ("1,,2", "1,2,") is a typo, not a value to drop: the sweep would silently
+        # run fewer values than were typed.
+        empty = [i + 1 for i, v in enumerate(items) if not v.strip()]
+        if empty and len(items) > 1:
+            raise SweepError(f"{where}: value {empty[0]} of {len(items)} is empty in {text[:80]!r}")
+        vals = [parse_value(v) for v in items if v.strip()]
     else:
         raise SweepError(f"{where}: expected values, got {str(text)[:80]!r}")
     out = []
