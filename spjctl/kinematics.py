@@ -70,6 +70,10 @@ class DHChain:
             ),
         )
         object.__setattr__(self, "_memo", [None])  # the last walk's frame before the last joint (_prefix)
+        # The same constants for the compiled walk: base R, p, then (sign, offset, a, d, cos, sin) a joint.
+        R9, p, rows = self._consts  # type: ignore[attr-defined]
+        object.__setattr__(self, "_native", np.array([*R9, *p, *(v for r in rows for v in r)], dtype=np.float64))
+        object.__setattr__(self, "_tool64", np.ascontiguousarray(self.tool, dtype=np.float64))
 
     @property
     def n(self) -> int:
@@ -108,7 +112,21 @@ class DHChain:
         return self.fMe_eJe(q)[1]
 
     def fMe_eJe(self, q: Array) -> tuple[Array, Array]:
-        """fMe(q) and eJe(q) from one pass over the joints (the simulator needs both each step)."""
+        """fMe(q) and eJe(q) from one pass over the joints (the simulator needs both each step).
+
+        With the compiled walk in use (:func:`use_compiled_walk`) a float64 q array goes to it: the
+        same numbers (checked by :mod:`spjctl.native` before it is handed over).
+        """
+        walk = _COMPILED[0]
+        if walk is not None and type(q) is np.ndarray:
+            try:
+                return walk(self._native, q, self._tool64)  # type: ignore[attr-defined]
+            except TypeError:  # not n contiguous float64 numbers: the Python walk takes it (or refuses it)
+                pass
+        return _pose_and_jacobian(*self._walk(q), self.tool)
+
+    def fMe_eJe_python(self, q: Array) -> tuple[Array, Array]:
+        """:meth:`fMe_eJe` on Python floats always (the reference the compiled walk is checked against)."""
         return _pose_and_jacobian(*self._walk(q), self.tool)
 
     def _walk(self, q: Array) -> tuple[tuple[float, ...], tuple[float, float, float], list[tuple[float, ...]]]:
@@ -150,6 +168,17 @@ class DHChain:
             r20, r21, r22 = r20 * ct + r21 * st, r20 * yx + r21 * yy + r22 * sa, r20 * zx + r21 * zy + r22 * ca
         return (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz), cols
 
+
+
+#: The compiled DH walk (spjctl._native.fk_jacobian) once spjctl.native has checked it gives this
+#: module's numbers bit for bit on this machine; None: the Python walk. Handed over, not imported:
+#: spjctl.native checks against this module, so this module cannot import it.
+_COMPILED: list[Any] = [None]
+
+
+def use_compiled_walk(walk: Any) -> None:
+    """Let :meth:`DHChain.fMe_eJe` use ``walk`` (``spjctl._native.fk_jacobian``; None: Python)."""
+    _COMPILED[0] = walk
 
 
 def _floats(q: Array) -> list[float]:

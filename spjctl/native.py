@@ -11,7 +11,7 @@ for bit, and that is a condition of its use, not a hope:
 - NumPy's small products are OpenBLAS's: a zero accumulator and one fused multiply-add per term,
   in index order. The kernel OpenBLAS picks depends on the CPU, so :func:`available` checks it on
   this machine before the first use: random products with signed zeros, the C walk against
-  :meth:`DHChain.fMe_eJe`, and :func:`view` against the Python path. Any difference, a missing
+  :meth:`DHChain.fMe_eJe_python`, and :func:`view` against the Python path. Any difference, a missing
   build (no C compiler at install) or ``SPJCTL_NATIVE=0`` in the environment selects the Python
   path, which gives the same numbers. :func:`status` says which path runs and why.
 """
@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from spjctl.geometry import inv_h, rot_x, rot_z
-from spjctl.kinematics import DHChain, DHRow
+from spjctl.kinematics import DHChain, DHRow, use_compiled_walk
 from spjctl.target import project
 
 Array = np.ndarray
@@ -42,8 +42,7 @@ else:
 def dh_params(chain: DHChain) -> Array:
     """A DH chain as the C walk takes it: base R (row-major) and p, then per joint (sign, offset,
     a, d, cos alpha, sin alpha): the constants :meth:`DHChain._walk` uses, the same floats."""
-    R9, p, rows = chain._consts  # type: ignore[attr-defined]
-    return np.array([*R9, *p, *(v for r in rows for v in r)], dtype=np.float64)
+    return chain._native  # type: ignore[attr-defined]
 
 
 def _signed(rng: np.random.Generator, shape: tuple[int, ...]) -> Array:
@@ -81,7 +80,7 @@ def _check() -> str:
         tool[:3, 3] = rng.normal(size=3)
         chain = DHChain(rows, base, tool)
         q = rng.uniform(-4.0, 4.0, size=6)
-        fMe, eJe = chain.fMe_eJe(q)
+        fMe, eJe = chain.fMe_eJe_python(q)
         params = dh_params(chain)
         cf, cj = _c.fk_jacobian(params, q, tool)  # type: ignore[union-attr]
         if not (_same(cf, fMe) and _same(cj, eJe)):
@@ -116,11 +115,14 @@ _OK: list[bool] = []  # the verdict once known (read on every call of the hot pa
 
 
 def available() -> bool:
-    """The C twin is built, not switched off, and exact on this machine (checked once)."""
+    """The C twin is built, not switched off, and exact on this machine (checked once). When it
+    is, :class:`DHChain` gets the compiled walk too (:func:`spjctl.kinematics.use_compiled_walk`)."""
     if _OK:
         return _OK[0]
     ok = _verdict() == ""
     _OK.append(ok)
+    if ok:
+        use_compiled_walk(_c.fk_jacobian)  # type: ignore[union-attr]
     return ok
 
 

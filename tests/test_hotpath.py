@@ -27,6 +27,12 @@ def _fresh(chain: DHChain | URDFChain) -> DHChain | URDFChain:
     return URDFChain(chain.joints, chain.base, chain.tool)
 
 
+def _py(chain: DHChain | URDFChain):  # type: ignore[no-untyped-def]
+    """The chain's walk on Python floats (the memo's home): a DH chain's compiled walk, in use
+    once spjctl.native has checked it, would bypass it."""
+    return chain.fMe_eJe_python if isinstance(chain, DHChain) else chain.fMe_eJe
+
+
 def _bits(M: np.ndarray) -> bytes:
     return np.ascontiguousarray(M).tobytes()
 
@@ -63,15 +69,15 @@ def test_walk_resumed_at_the_last_joint_equals_a_full_walk(name: str) -> None:
     model = get_model(name)
     chain = _fresh(model.chain)
     seq = _sequence(chain.n, model.q0, np.random.default_rng(11))
-    want = [tuple(map(_bits, _fresh(chain).fMe_eJe(q))) for q in seq]
+    want = [tuple(map(_bits, _py(_fresh(chain))(q))) for q in seq]
     # Arrays one after the other, lists one after the other (their keys are made apart), then
     # both forms of each q in turn (the same q again: the memo of an identical q).
     for form in (lambda q: q, lambda q: q.tolist()):
         for q, w in zip(seq, want, strict=True):
-            assert tuple(map(_bits, chain.fMe_eJe(form(q)))) == w, q
+            assert tuple(map(_bits, _py(chain)(form(q)))) == w, q
     for q, w in zip(seq, want, strict=True):
-        assert tuple(map(_bits, chain.fMe_eJe(q))) == w
-        assert tuple(map(_bits, chain.fMe_eJe(q.tolist()))) == w
+        assert tuple(map(_bits, _py(chain)(q))) == w
+        assert tuple(map(_bits, _py(chain)(q.tolist()))) == w
 
 
 def test_walk_memo_shared_by_threads() -> None:
@@ -83,13 +89,13 @@ def test_walk_memo_shared_by_threads() -> None:
     chain = model.chain
     fresh = _fresh(chain)
     seqs = [_sequence(chain.n, model.q0 + k, np.random.default_rng(k)) for k in (1, 2)]
-    want = [[_bits(J) for _, J in map(fresh.fMe_eJe, seq)] for seq in seqs]
+    want = [[_bits(J) for _, J in map(_py(fresh), seq)] for seq in seqs]
     bad: list[int] = []
 
     def run(i: int) -> None:
         for _ in range(20):
             for q, w in zip(seqs[i], want[i], strict=True):
-                if _bits(chain.fMe_eJe(q)[1]) != w:
+                if _bits(_py(chain)(q)[1]) != w:
                     bad.append(i)
 
     threads = [threading.Thread(target=run, args=(i,)) for i in (0, 1)]
@@ -103,22 +109,22 @@ def test_walk_memo_shared_by_threads() -> None:
 def test_walk_of_bad_q_raises_as_without_the_memo() -> None:
     chain = get_model("viper850").chain
     q = get_model("viper850").q0
-    chain.fMe_eJe(q)
+    _py(chain)(q)
     for bad in (q[:-1], np.append(q, 0.0)):  # wrong lengths: zip(strict) refuses, memo or not
         with pytest.raises(ValueError):
-            chain.fMe_eJe(bad)
+            _py(chain)(bad)
     with pytest.raises(TypeError):  # a (6, 1) q is not a joint vector; its bytes equal q's
-        chain.fMe_eJe(q.reshape(-1, 1))
+        _py(chain)(q.reshape(-1, 1))
 
 
 def test_eJe_array_is_an_ordinary_float64_array() -> None:
     """Built from packed bytes: C order, aligned (NumPy then uses BLAS on it, as before), writable."""
     for name in MODELS:
         model = get_model(name)
-        M, J = model.chain.fMe_eJe(model.q0)
-        for A, shape in ((M, (4, 4)), (J, (6, model.chain.n))):
-            assert A.shape == shape and A.dtype == np.float64
-            assert A.flags.c_contiguous and A.flags.aligned and A.flags.writeable
+        for M, J in (model.chain.fMe_eJe(model.q0), _py(model.chain)(model.q0)):
+            for A, shape in ((M, (4, 4)), (J, (6, model.chain.n))):
+                assert A.shape == shape and A.dtype == np.float64
+                assert A.flags.c_contiguous and A.flags.aligned and A.flags.writeable
 
 
 def _rotation_vector_numpy(R: np.ndarray) -> np.ndarray:

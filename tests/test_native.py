@@ -39,7 +39,7 @@ def _bits(a: np.ndarray) -> bytes:
 
 
 def _python_view(chain, q, eMc, fMo, pts, scale, offset):  # type: ignore[no-untyped-def]
-    fMe, eJe = chain.fMe_eJe(q)
+    fMe, eJe = chain.fMe_eJe_python(q)
     fMc = fMe @ eMc
     cMo = inv_h(fMc) @ fMo
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -69,7 +69,8 @@ def test_view_is_the_python_path_bit_for_bit(name: str) -> None:
             assert g.shape == w.shape and g.dtype == np.float64 and g.flags.c_contiguous and g.flags.writeable
             assert _bits(g) == _bits(w), q
         fMe, eJe = native.fk_jacobian(params, q, np.ascontiguousarray(chain.tool))
-        pM, pJ = chain.fMe_eJe(q)
+        pM, pJ = chain.fMe_eJe_python(q)
+        assert all(_bits(a) == _bits(b) for a, b in zip(chain.fMe_eJe(q), (pM, pJ), strict=True))
         assert _bits(fMe) == _bits(pM) and _bits(eJe) == _bits(pJ)
 
 
@@ -80,14 +81,15 @@ def test_nan_and_inf_joints_behave_as_on_the_python_path() -> None:
     q = model.q0.copy()
     q[2] = math.nan
     fMe, eJe = native.fk_jacobian(params, q, tool)
-    pM, pJ = model.chain.fMe_eJe(q)
+    pM, pJ = model.chain.fMe_eJe_python(q)
     assert np.array_equal(fMe, pM, equal_nan=True) and np.array_equal(eJe, pJ, equal_nan=True)
     assert np.isnan(fMe[:3]).any()
     q[2] = math.inf
     with pytest.raises(ValueError, match="math domain error"):  # math.cos(inf) raises; so does the twin
         native.fk_jacobian(params, q, tool)
-    with pytest.raises(ValueError, match="math domain error"):
-        model.chain.fMe_eJe(q)
+    for walk in (model.chain.fMe_eJe, model.chain.fMe_eJe_python):
+        with pytest.raises(ValueError, match="math domain error"):
+            walk(q)
 
 
 @needs_twin
@@ -311,3 +313,30 @@ def test_pose_check_refuses_non_finite_and_behind_camera_answers() -> None:
     shifted[2, 0] += 3.0  # one point 3 px off: refused at 2 px, taken at 3 px
     assert native.pose_checked(shifted, zero, t, R, pts, K, 2.0) is None
     assert native.pose_checked(shifted, zero, t, R, pts, K, 3.0) is not None
+
+
+@needs_twin
+def test_dh_chains_take_the_compiled_walk_once_it_is_checked() -> None:
+    """native.available() hands the walk to spjctl.kinematics: DHChain.fMe_eJe then runs it (the
+    tie break's IK, the simulator's fMc) with the Python walk's numbers."""
+    from spjctl import kinematics
+
+    assert native.available() and kinematics._COMPILED[0] is native._c.fk_jacobian
+    model = get_model("jaco2")
+    calls = []
+    real = kinematics._COMPILED[0]
+
+    def spy(*a):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        return real(*a)
+
+    kinematics.use_compiled_walk(spy)
+    try:
+        q = model.q0 + 0.1
+        got, want = model.chain.fMe_eJe(q), model.chain.fMe_eJe_python(q)
+        assert calls and all(_bits(a) == _bits(b) for a, b in zip(got, want, strict=True))
+        calls.clear()
+        model.chain.fMe_eJe(q.tolist())  # not an array: the Python walk
+        assert not calls
+    finally:
+        kinematics.use_compiled_walk(real)
