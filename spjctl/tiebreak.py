@@ -132,39 +132,19 @@ _ONES6 = np.ones(6)
 
 
 def _compiled(model: ArmKinematics) -> bool:
-    """A DH chain whose walk the compiled twin takes (spjctl.native: checked bit-identical to
-    DHChain.fMe_eJe at its first use in the process, else off)."""
+    """A DH chain whose walk the compiled twin takes (spjctl.native: checked bit-identical to the
+    Python walk at its first use in the process, then handed to DHChain.fMe_eJe; else off)."""
     return type(model) is DHChain and native.available()
-
-
-#: id(chain) -> (chain, its native.dh_params): a frozen DHChain's constants, taken once per process.
-_PARAMS: dict[int, tuple[DHChain, Array]] = {}
 
 
 def fused_fk(model: ArmKinematics) -> Callable[[Array], tuple[Array, Array]] | None:
     """q -> (fMe(q), eJe(q)) from one pass over the joints, None when the model has no such call.
 
-    A DH chain's is the compiled walk when :func:`_compiled` (the same numbers as
-    :meth:`DHChain.fMe_eJe`, 0.75 us instead of 14: the IK calls it ~10 times at an episode's
+    A DH chain's :meth:`DHChain.fMe_eJe` runs the compiled walk once :func:`_compiled` has been
+    asked (the same numbers, 0.75 us instead of 14: the IK calls it ~10 times at an episode's
     first tie); a q the C call does not take (not n contiguous float64 numbers) goes the Python way.
     """
-    fused = getattr(model, "fMe_eJe", None)
-    if fused is None or not _compiled(model):
-        return fused
-    got = _PARAMS.get(id(model))
-    if got is None or got[0] is not model:
-        if len(_PARAMS) >= 16:  # models are a few module constants; a test's throwaway chains do not pile up
-            _PARAMS.clear()
-        got = _PARAMS[id(model)] = (model, native.dh_params(model))  # the chain is kept: its id stays its own
-    params, tool = got[1], model.tool  # type: ignore[attr-defined]
-
-    def compiled(q: Array) -> tuple[Array, Array]:
-        try:
-            return native.fk_jacobian(params, q, tool)
-        except TypeError:
-            return fused(q)
-
-    return compiled
+    return getattr(model, "fMe_eJe", None)
 
 
 def ik(model: ArmKinematics, q0: Array, fMe_goal: Array, iterations: int = 200, tol: float = 1e-9) -> Array | None:

@@ -139,7 +139,7 @@ class _PythonWalk:
 
     def fMe_eJe(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self.calls += 1
-        return self.chain.fMe_eJe(q)
+        return self.chain.fMe_eJe_python(q)
 
 
 def test_ik_through_the_compiled_walk_gives_the_python_walks_numbers() -> None:
@@ -161,12 +161,14 @@ def test_ik_through_the_compiled_walk_gives_the_python_walks_numbers() -> None:
         assert (got is None) == (want is None)
         if got is not None:
             assert got.tobytes() == want.tobytes()
+    from spjctl import kinematics
+
     f = fused_fk(chain)
-    assert f is not None
-    assert (f is not chain.fMe_eJe) == native.available()
+    assert f == chain.fMe_eJe
+    assert (kinematics._COMPILED[0] is not None) == native.available()  # the walk handed over
     q = rng.uniform(-2.0, 2.0, 12)[::2]  # a strided view, then ints: the Python walk takes them
     for arg in (q, np.arange(6), q.astype(np.float32)):
-        for a, b in zip(f(arg), chain.fMe_eJe(np.asarray(arg, dtype=np.float64)), strict=True):
+        for a, b in zip(f(arg), chain.fMe_eJe_python(np.asarray(arg, dtype=np.float64)), strict=True):
             assert a.tobytes() == b.tobytes()
 
 
