@@ -291,10 +291,11 @@ def test_info_on_a_log_whose_run_ended_in_error(tmp_path: Path, monkeypatch: pyt
     assert "error" in out and "ZeroDivisionError" in out
 
 
-@pytest.mark.parametrize("where", ["file_as_dir", "dir", "dev_null_dir"])
+@pytest.mark.parametrize("where", ["file_as_dir", "unwritable_dir", "dev_null_dir"])
 def test_log_path_that_cannot_be_written(tmp_path: Path, where: str) -> None:
+    # (A writable folder as --log is where the run's log goes: tests/test_log_folder.py.)
     (tmp_path / "afile").write_text("x")
-    target = {"file_as_dir": tmp_path / "afile" / "x.mcap", "dir": tmp_path,
+    target = {"file_as_dir": tmp_path / "afile" / "x.mcap", "unwritable_dir": Path("/proc"),
               "dev_null_dir": Path("/dev/null/x.mcap")}[where]
     rc, _, err = invoke("run", "--set", "loop.max_iterations=3", "--log", str(target), "-q")
     assert rc == 2, err
