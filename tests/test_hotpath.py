@@ -323,22 +323,30 @@ def test_ik_gives_the_numpy_forms_joint_vector() -> None:
             assert _bits(got) == _bits(want)
 
 
-def test_the_compiled_walks_constants_are_kept_per_chain() -> None:
-    """fused_fk keeps each chain's constants once; another chain (even at a reused id) gets its own."""
+def test_the_compiled_walks_constants_are_each_chains_own() -> None:
+    """Each DH chain carries its own constants for the compiled walk (made with the chain): another
+    chain with the same rows but another base or tool gets its own numbers, the Python walk's."""
     from drivers.models import jaco2, viper850
     from spjctl import native
     from spjctl.kinematics import DHChain
-    from spjctl.tiebreak import _PARAMS, fused_fk
+    from spjctl.tiebreak import fused_fk
 
     if not native.available():
         pytest.skip(f"the compiled twin is not in use here: {native.status()}")
     q = np.linspace(-1.0, 1.0, 6)
-    for chain in (viper850.CHAIN, DHChain(viper850.CHAIN.rows, tool=viper850.CHAIN.tool)):
+    base = np.eye(4)
+    base[:3, 3] = [0.1, -0.2, 0.3]
+    chains = (viper850.CHAIN, DHChain(viper850.CHAIN.rows, tool=viper850.CHAIN.tool),
+              DHChain(viper850.CHAIN.rows, base, np.eye(4)))
+    seen = []
+    for chain in chains:
         f = fused_fk(chain)
-        assert f is not None and _PARAMS[id(chain)][0] is chain
-        for a, b in zip(f(q), chain.fMe_eJe(q), strict=True):
+        got = f(q)  # type: ignore[misc]
+        for a, b in zip(got, chain.fMe_eJe_python(q), strict=True):
             assert _bits(a) == _bits(b)
+        seen.append(_bits(got[0]))
+    assert len(set(seen)) == 2  # the viper's own tool twice, then another base and tool
     f = fused_fk(jaco2.CHAIN)
     q7 = np.linspace(-1.0, 1.0, jaco2.CHAIN.n)
-    for a, b in zip(f(q7), jaco2.CHAIN.fMe_eJe(q7), strict=True):
+    for a, b in zip(f(q7), jaco2.CHAIN.fMe_eJe_python(q7), strict=True):  # type: ignore[misc]
         assert _bits(a) == _bits(b)
