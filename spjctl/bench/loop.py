@@ -36,8 +36,8 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
     """Microseconds of each call one loop iteration makes, at the 180 deg start state."""
     from spjctl.controller import SIGMA_FULL
     from spjctl.driver import make_driver
-    from spjctl.laws import saturate
-    from spjctl.loop import _finite, _first_out_of_limits, build_controller
+    from spjctl.laws import saturate_floats, saturation_limits
+    from spjctl.loop import _finite, _first_outside, build_controller
     from spjctl.metrics import MetricsAccumulator
     from spjctl.safety import Supervisor
     from spjctl.sink import NullSink
@@ -66,9 +66,11 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
         info = drv.info
 
         lo, hi = info.q_min.tolist(), info.q_max.tolist()
+        cmd_l, sat_l = out.qdot.tolist(), saturation_limits(qmax)
+        _, q_next = guard.limit_ahead(out.qdot, obs)
 
-        def limit_check() -> object:  # the loop's own joint-limit look-ahead
-            return _first_out_of_limits(obs.q.tolist(), out.qdot.tolist(), cfg.loop.dt, lo, hi)
+        def limit_check() -> object:  # the loop's own joint-limit look-ahead, on limit_ahead's q + q_dot dt
+            return _first_outside(q_next, lo, hi)
 
         parts: dict[str, Callable[[], object]] = {
             "driver.read (float64 pose and eJe + camera + solvePnP)": drv.read,
@@ -77,10 +79,11 @@ def loop_breakdown(repeat: int) -> dict[str, float]:
             "controller.step (fast path, full law σ = 1)": lambda: full.step(obs.s, obs.Z, obs.cMo, eJe),
             "controller.step (reference)": lambda: ref.step(obs.s, obs.Z, obs.cMo, eJe),
             "metrics.observe_pose": lambda: acc.observe_pose(obs.cMo_true),
-            "metrics.step": lambda: acc.step(out.sigma, out.err_norm, out.cond, out.qdot, out.qdot, False),
-            "loop._finite(q, s, Z, cMo)": lambda: _finite(obs.q, obs.s, obs.Z, obs.cMo),
-            "laws.saturate": lambda: saturate(out.qdot, qmax),
-            "safety.limit (Supervisor)": lambda: guard.limit(out.qdot, obs),
+            "metrics.step_floats (the loop's lists)": lambda: acc.step_floats(
+                out.sigma, out.err_norm, out.cond, cmd_l, out.qdot, cmd_l, False),
+            "loop._finite(s, Z, cMo) (q: check_feedback's)": lambda: _finite(obs.s, obs.Z, obs.cMo),
+            "laws.saturate_floats (the limits checked at the start)": lambda: saturate_floats(out.qdot, cmd_l, sat_l),
+            "safety.limit_ahead (Supervisor)": lambda: guard.limit_ahead(out.qdot, obs),
             "safety.begin (Supervisor)": lambda: guard.begin(0),
             "safety.check_feedback (Supervisor)": lambda: guard.check_feedback(obs, len(target.points_o)),
             "safety.send (Supervisor, incl. driver.write)": lambda: _send_back(guard, drv, q, zero),
