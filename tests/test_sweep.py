@@ -111,13 +111,26 @@ def read_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+_RSS_BEFORE_MB = 0.0  # set by small_result, before its sweep
+
+
 @pytest.fixture(scope="module")
 def small_result(tmp_path_factory: pytest.TempPathFactory):
+    global _RSS_BEFORE_MB
+    _RSS_BEFORE_MB = _maxrss_mb()
     out = tmp_path_factory.mktemp("sweep")
     sw = small_sweep()
     seen: list[int] = []
     summary = run_sweep(sw, out, workers=2, on_row=lambda r, n, total: seen.append(int(r["index"])))
     return sw, summary, seen, out
+
+
+def _maxrss_mb() -> float:
+    """The largest of this process's and its children's peak RSS so far (MB): the summary's peaks
+    are these counters (ru_maxrss, never reset), so they include what the suite ran before."""
+    import resource
+
+    return max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024.0
 
 
 def test_small_sweep_outcomes_and_grid_order(small_result) -> None:
@@ -155,7 +168,11 @@ def test_small_sweep_writes_a_png_per_law_and_metric(small_result) -> None:
     assert names == expected
     for p in summary.pngs:
         assert p.read_bytes()[:8] == PNG_MAGIC and p.stat().st_size > 5000
-    assert summary.peak_rss_main_mb < 1024 and summary.peak_rss_worker_mb < 1024
+    # The sweep's own memory: under 1 GB, or within 256 MB of what the suite's process (and the
+    # children it forked, which start at its size) had reached before it (the counters are peaks
+    # over the process's life: the whole suite ran in it first).
+    bound = max(1024.0, _RSS_BEFORE_MB + 256.0)
+    assert summary.peak_rss_main_mb < bound and summary.peak_rss_worker_mb < bound
 
 
 def test_replot_from_the_csv(small_result, tmp_path: Path) -> None:
