@@ -114,14 +114,9 @@ def _finite(*arrays: np.ndarray | None) -> bool:
     return True
 
 
-def _first_out_of_limits(q: list[float], qdot: list[float], dt: float, lo: list[float], hi: list[float]) -> int:
-    """Index of the first joint that q + qdot dt puts outside [lo, hi], -1 if none (the loop's look-ahead)."""
-    # = (q + qdot * dt)[j], the same two roundings as the array form
-    return _first_outside([a + v * dt for a, v in zip(q, qdot, strict=True)], lo, hi)
-
-
 def _first_outside(q_next: list[float], lo: list[float], hi: list[float]) -> int:
-    """Index of the first joint whose q_next is outside [lo, hi], -1 if none."""
+    """Index of the first joint whose q_next (q + q_dot dt, from Supervisor.limit_ahead) is outside
+    [lo, hi], -1 if none (the loop's look-ahead)."""
     for j, (qn, low, high) in enumerate(zip(q_next, lo, hi, strict=True)):
         if qn < low or qn > high:
             return j

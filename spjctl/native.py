@@ -111,16 +111,11 @@ def _verdict() -> str:
     return f"not used: {why}" if why else ""
 
 
-_OK: list[bool] = []  # the verdict once known (read on every call of the hot path)
-
-
 def available() -> bool:
     """The C twin is built, not switched off, and exact on this machine (checked once). When it
-    is, :class:`DHChain` gets the compiled walk too (:func:`spjctl.kinematics.use_compiled_walk`)."""
-    if _OK:
-        return _OK[0]
+    is, :class:`DHChain` gets the compiled walk too (:func:`spjctl.kinematics.use_compiled_walk`).
+    Asked at set-up (drivers, pose solvers, the tie break), never per iteration."""
     ok = _verdict() == ""
-    _OK.append(ok)
     if ok:
         use_compiled_walk(_c.fk_jacobian)  # type: ignore[union-attr]
     return ok

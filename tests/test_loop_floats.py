@@ -13,7 +13,7 @@ from drivers.models import viper850
 from spjctl.config import load_config
 from spjctl.driver import Observation, make_driver
 from spjctl.laws import saturate
-from spjctl.loop import _finite, _first_out_of_limits
+from spjctl.loop import _finite, _first_outside
 from spjctl.metrics import MetricsAccumulator
 from spjctl.safety import SafetyStop, Supervisor
 from spjctl.sink import NullSink
@@ -166,7 +166,7 @@ def test_look_ahead_and_finite_on_floats() -> None:
         q, v = RNG.uniform(-1.5, 1.5, 3), RNG.normal(0.0, 5.0, 3)
         q_next = q + v * 0.04
         bad = np.flatnonzero((q_next < lo) | (q_next > hi))
-        assert _first_out_of_limits(q.tolist(), v.tolist(), 0.04, lo, hi) == (int(bad[0]) if bad.size else -1)
+        assert _first_outside(q_next.tolist(), lo, hi) == (int(bad[0]) if bad.size else -1)
     assert _finite(np.zeros(3), None, np.ones((2, 2)))
     assert not _finite(np.zeros(3), np.array([[1.0, math.nan]]))
     assert not _finite(np.array([math.inf, -math.inf]))
